@@ -294,8 +294,8 @@ class Bridge:
                 if m.get_type() != "HIL_ACTUATOR_CONTROLS":
                     self.counters.ignored_messages += 1
                     continue
-                controls = np.asarray(m.controls[:4], dtype=float)
-                if not np.all(np.isfinite(controls)):
+                controls = m.controls[:4]
+                if not all(map(math.isfinite, controls)):
                     self.counters.bad_commands += 1
                     continue
                 if not any_frame and (m.time_usec != t_us or took):
@@ -306,7 +306,7 @@ class Bridge:
             if (took and not until_deadline) or time.perf_counter() >= deadline:
                 return took
 
-    def _take(self, controls: np.ndarray, t_us: int) -> None:
+    def _take(self, controls: list[float], t_us: int) -> None:
         self.command = controls
         self._last_command_t = t_us / 1e6
         self.counters.answers += 1

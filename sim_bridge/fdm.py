@@ -93,15 +93,19 @@ def body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
         [-st, sf * ct, cf * ct]])
 
 
-_LOWER = (-1.0, -1.0, -1.0, 0.0)
+def _clip4(controls: Sequence[float]) -> list[float]:
+    """:func:`clip_controls` as a list of floats."""
+    values = [float(x) for x in controls]
+    if len(values) != 4 or not all(map(math.isfinite, values)):
+        raise ValueError(f"controls must be 4 finite numbers [ail, elev, rud, thr], got {values}")
+    a, e, r, t = values
+    return [min(1.0, max(-1.0, a)), min(1.0, max(-1.0, e)), min(1.0, max(-1.0, r)),
+            min(1.0, max(0.0, t))]
 
 
 def clip_controls(controls: Sequence[float]) -> np.ndarray:
     """Normalised [ail, elev, rud, thr] clipped to [-1, 1]^3 x [0, 1]; non-finite -> ValueError."""
-    values = [float(x) for x in controls]
-    if len(values) != 4 or not all(math.isfinite(x) for x in values):
-        raise ValueError(f"controls must be 4 finite numbers [ail, elev, rud, thr], got {values}")
-    return np.array([min(1.0, max(lo, x)) for lo, x in zip(_LOWER, values)])
+    return np.array(_clip4(controls))
 
 
 @dataclass
@@ -177,9 +181,9 @@ class AerosondeFDM:
     # ------------------------------------------------------------------ inputs
     def set_controls(self, controls: Sequence[float]) -> None:
         """Normalised [aileron, elevator, rudder, throttle] (contract sense), clipped."""
-        c = clip_controls(controls)
+        c = _clip4(controls)
         self._controls = c
-        for node, value in zip(self._cmd_nodes, c.tolist()):
+        for node, value in zip(self._cmd_nodes, c):
             node.set_double_value(value)
 
     def set_steady_wind_ned(self, wind_ned: Sequence[float]) -> None:

@@ -106,7 +106,7 @@ class FrameEncoder:
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pressure_pa, self.baro_alt_m, self.diff_pa = 0.0, 0.0, 0.0
         self.fix: GnssFix | None = None
-        self.ahrs = np.zeros(3)
+        self.ahrs: tuple[float, float, float] = (0.0, 0.0, 0.0)
         #: returns the counters SYS_STATUS reports (set by the bridge loop)
         self.status_counters: Callable[[], dict[str, int]] = dict
 
@@ -138,11 +138,11 @@ class FrameEncoder:
         self.link.flush()
         return sensor
 
-    def _sample_hil_sensor(self, k: int, state: Any) -> tuple[np.ndarray, np.ndarray, int]:
+    def _sample_hil_sensor(self, k: int, state: Any) -> tuple[tuple, tuple, int]:
         """Sample the IMU, and the magnetometer, barometer and pitot when due: (gyro, accel,
         fields_updated)."""
         suite, sched = self.suite, self.sched
-        gyro, accel = suite.imu.measure(state.omega_body, state.accel_body)
+        gyro, accel = suite.imu.measure(state.omega_body.tolist(), state.accel_body.tolist())
         flags = IMU_FLAGS
         if sched["mag"].due(k):
             self.mag = suite.mag.measure(state.quat)
@@ -195,12 +195,12 @@ class FrameEncoder:
     def _send_truth(self, k: int, t_us: int, state: Any) -> None:
         sched = self.sched
         if sched["hil_state_quaternion"].due(k):
-            p, q, r = state.omega_body
-            vn, ve, vd = state.vel_ned
-            ax, ay, az = state.accel_body * (1000.0 / 9.80665)
+            p, q, r = state.omega_body.tolist()
+            vn, ve, vd = state.vel_ned.tolist()
+            ax, ay, az = (a * (1000.0 / 9.80665) for a in state.accel_body.tolist())   # mG
             eas = state.airspeed * math.sqrt(state.density / 1.225)
             self.link.queue(mavlink2.MAVLink_hil_state_quaternion_message(
-                t_us, [float(x) for x in state.quat], p, q, r,
+                t_us, state.quat.tolist(), p, q, r,
                 int(round(math.degrees(state.lat_rad) * 1e7)),
                 int(round(math.degrees(state.lon_rad) * 1e7)), int(round(state.alt_m * 1000.0)),
                 _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), _u16(eas * 100.0),

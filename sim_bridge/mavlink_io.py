@@ -5,18 +5,103 @@ truth (201), each with its own sequence counter. Every datagram received is pars
 (a fresh parser per datagram, so a truncated frame cannot swallow the next datagram); bytes that
 are not a valid MAVLink frame (bad CRC, bad magic, truncated) count as ``malformed``, frames with
 an id this dialect does not know count as ``unknown``; both are dropped, never raised.
+
+Speed (the lockstep loop exchanges one datagram each way per physics frame): messages are framed
+by :func:`encode`, which gives exactly the bytes of pymavlink's ``msg.pack(mav)`` (its message
+classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC) without pymavlink's per-call
+header object and buffer copies, about 5x faster. A datagram that is exactly one unsigned
+HIL_ACTUATOR_CONTROLS (every lockstep answer) is checked and decoded directly
+(:func:`decode_actuator_controls`); every other datagram goes through pymavlink's parser.
 """
 from __future__ import annotations
 
+import operator
 import select
 import socket
+import struct
 from dataclasses import dataclass, fields
+from typing import Callable
 
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2"]
+__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode",
+           "decode_actuator_controls"]
+
+_MAGIC_V2 = 253
+_HEADER = struct.Struct("<BBBBBBBHB")   # magic, len, incompat, compat, seq, sys, comp, id (24 bit)
+_CRC = struct.Struct("<H")
+_ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
+_ACTUATORS_EXTRA = bytes([_ACTUATORS.crc_extra])
+_ACTUATORS_SIZE = _ACTUATORS.unpacker.size
+
+
+def _payload_values(cls: type) -> Callable[[mavlink2.MAVLink_message], tuple] | None:
+    """A function giving the payload values of a ``cls`` message in wire order, arrays
+    flattened (the arguments of ``cls.unpacker.pack`` in pymavlink's ``pack``); None for a
+    message with a char field (pymavlink packs those from private attributes: left to it)."""
+    if "char" in cls.fieldtypes:
+        return None
+    get = operator.attrgetter(*cls.ordered_fieldnames)
+    lengths = cls.array_lengths
+    if not any(lengths):
+        return get if len(lengths) > 1 else (lambda m: (get(m),))
+
+    def values(m: mavlink2.MAVLink_message) -> tuple:
+        out: list = []
+        for n, v in zip(lengths, get(m)):
+            if n:
+                out.extend(v[:n])
+            else:
+                out.append(v)
+        return tuple(out)
+    return values
+
+
+_VALUES: dict[type, Callable | None] = {}
+
+
+def encode(msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink) -> bytes:
+    """The MAVLink 2 frame of ``msg`` from ``mav``'s system, component and sequence number:
+    byte for byte ``msg.pack(mav)`` (payload trailing zeros stripped, CRC-16/MCRF4XX over header
+    and payload plus the message's CRC extra). Signed links and char fields are left to
+    pymavlink."""
+    cls = type(msg)
+    try:
+        values = _VALUES[cls]
+    except KeyError:
+        values = _VALUES[cls] = _payload_values(cls)
+    if values is None or mav.signing.sign_outgoing:
+        return msg.pack(mav)
+    payload = cls.unpacker.pack(*values(msg)).rstrip(b"\0") or b"\0"
+    msg_id = cls.id
+    head = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                        msg_id & 0xFFFF, msg_id >> 16)
+    body = head[1:] + payload
+    return head[:1] + body + _CRC.pack(mcrf4xx(body + bytes((cls.crc_extra,)), 0xFFFF))
+
+
+def decode_actuator_controls(data: bytes) -> mavlink2.MAVLink_message | None:
+    """``data`` decoded if it is exactly one valid unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS
+    frame (length and CRC checked, truncated zeros restored), else None (let the parser judge)."""
+    n = len(data)
+    if (n < 13 or data[0] != _MAGIC_V2 or data[2] != 0 or data[1] + 12 != n
+            or data[7] != _ACTUATORS.id or data[8] or data[9]):
+        return None
+    if mcrf4xx(data[1:-2] + _ACTUATORS_EXTRA, 0xFFFF) != _CRC.unpack_from(data, n - 2)[0]:
+        return None
+    payload = data[10:10 + _ACTUATORS_SIZE]      # longer: extensions this dialect lacks
+    v = _ACTUATORS.unpacker.unpack(payload + bytes(_ACTUATORS_SIZE - len(payload)))
+    m = _ACTUATORS(v[0], list(v[2:18]), v[18], v[1])
+    # what pymavlink's decode records besides the fields
+    m._msgbuf = bytearray(data)
+    m._payload = m._msgbuf[6:-2]
+    m._crc = _CRC.unpack_from(data, n - 2)[0]
+    m._header = mavlink2.MAVLink_header(_ACTUATORS.id, 0, data[3], data[1], data[4], data[5],
+                                        data[6])
+    return m
 
 
 @dataclass
@@ -43,6 +128,8 @@ class MavlinkLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
+        self._poll = select.poll()
+        self._poll.register(self.sock, select.POLLIN)
         self.target = target
         self.counters = LinkCounters()
         self.sensors = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_SENSORS)
@@ -60,7 +147,7 @@ class MavlinkLink:
     def queue(self, msg: mavlink2.MAVLink_message, truth: bool = False) -> bytes:
         """Encode ``msg`` from the sensors (or truth) component and queue it for :meth:`flush`;
         returns its bytes."""
-        data = msg.pack(self.truth if truth else self.sensors)
+        data = encode(msg, self.truth if truth else self.sensors)
         self._queued.append(data)
         return data
 
@@ -82,29 +169,34 @@ class MavlinkLink:
             self.counters.tx_errors += 1
 
     def receive(self, timeout_s: float = 0.0) -> list[mavlink2.MAVLink_message]:
-        """Every valid, known message that arrives within ``timeout_s`` (0: what is queued now).
+        """The valid, known messages of the next datagram that arrives within ``timeout_s``
+        (0: only one already queued); [] if none came (or it held none)."""
+        got = self._recv()
+        if got is None:
+            if timeout_s <= 0.0 or not self._poll.poll(timeout_s * 1000.0):
+                return []
+            got = self._recv()
+            if got is None:
+                return []
+        data, peer = got
+        self.counters.rx_datagrams += 1
+        if self.target is None:
+            self.target = peer
+        m = decode_actuator_controls(data)
+        if m is not None:
+            self.counters.rx_messages += 1
+            return [m]
+        return self._parse(data)
 
-        Returns as soon as at least one datagram was read.
-        """
+    def _recv(self) -> tuple[bytes, tuple[str, int]] | None:
+        """One queued datagram and its sender, or None (nothing queued, or an ICMP error)."""
         try:
-            ready, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
-        except (OSError, ValueError):
-            return []
-        if not ready:
-            return []
-        out: list[mavlink2.MAVLink_message] = []
-        while True:
-            try:
-                data, peer = self.sock.recvfrom(65535)
-            except BlockingIOError:
-                return out
-            except OSError:  # ICMP errors surface here on Linux: not a message, not fatal
-                self.counters.tx_errors += 1
-                continue
-            self.counters.rx_datagrams += 1
-            out.extend(self._parse(data))
-            if self.target is None:
-                self.target = peer
+            return self.sock.recvfrom(65535)
+        except BlockingIOError:
+            return None
+        except OSError:  # ICMP errors surface here on Linux: not a message, not fatal
+            self.counters.tx_errors += 1
+            return None
 
     def _parse(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         parser = mavlink2.MAVLink(None)

@@ -7,6 +7,12 @@ draws. Draws happen on simulation-time schedules only, so a run is reproducible 
 Defaults (``scenario.Sensors``) are ``reference/sensors.md``. White noise given as a density N is
 sampled at rate fs with standard deviation ``N * sqrt(fs)``. Gauss-Markov errors are first order,
 started from their stationary distribution. Frames: NED for navigation, body x fwd, y right, z down.
+
+Speed: the sensors sampled at 50 Hz and more draw their standard normals in blocks
+(:class:`_Normals`) and do their arithmetic on Python floats (numpy's per-call overhead on
+3-vectors costs more than the physics). A generator's standard normals are the same numbers
+whether drawn one, three or a thousand at a time, and the float arithmetic is the same IEEE
+operations in the same order, so every reading is bit for bit what one draw per call gives.
 """
 from __future__ import annotations
 
@@ -65,31 +71,57 @@ def isa_density(alt_m: float) -> float:
     return isa_pressure(alt_m) / (_R * isa_temperature(alt_m))
 
 
+class _Normals:
+    """Standard normals of ``rng``, ``n`` at a time as a list of floats, drawn ``_BLOCK`` calls
+    ahead (the same numbers, in the same order, as ``rng.standard_normal(n)`` call by call)."""
+
+    _BLOCK = 1024
+
+    def __init__(self, rng: np.random.Generator, n: int) -> None:
+        self._rng = rng
+        self._n = n
+        self._rows: list[list[float]] = []
+
+    def next(self) -> list[float]:
+        if not self._rows:
+            self._rows = self._rng.standard_normal((self._BLOCK, self._n)).tolist()
+            self._rows.reverse()
+        return self._rows.pop()
+
+
 class GaussMarkov:
     """First-order Gauss-Markov error: x+ = phi x + sigma sqrt(1 - phi^2) w, phi = exp(-dt/tau).
 
     Started from the stationary distribution N(0, sigma^2), so its variance is sigma^2 always.
+    ``sigma`` an array (one error per element) or a float (a scalar error, Python floats).
     """
 
-    def __init__(self, rng: np.random.Generator, sigma: np.ndarray, tau_s: float) -> None:
+    def __init__(self, rng: np.random.Generator, sigma: np.ndarray | float, tau_s: float) -> None:
         self._rng = rng
-        self._sigma = np.asarray(sigma, dtype=float)
         self._tau = tau_s
-        self.value = self._sigma * rng.standard_normal(self._sigma.shape)
+        if isinstance(sigma, float):
+            self._sigma: np.ndarray | float = sigma
+            self.value: np.ndarray | float = sigma * float(rng.standard_normal())
+        else:
+            self._sigma = np.asarray(sigma, dtype=float)
+            self.value = self._sigma * rng.standard_normal(self._sigma.shape)
 
-    def step(self, dt_s: float) -> np.ndarray:
-        """Advance by ``dt_s`` seconds and return the new error."""
+    def step(self, dt_s: float) -> np.ndarray | float:
+        """Advance by ``dt_s`` seconds with a draw of the generator; returns the new error."""
+        w = self._rng.standard_normal(np.shape(self._sigma))
+        return self.advance(dt_s, w if isinstance(self._sigma, np.ndarray) else float(w))
+
+    def advance(self, dt_s: float, w: np.ndarray | float) -> np.ndarray | float:
+        """Advance by ``dt_s`` seconds with the standard normal sample(s) ``w`` given."""
         phi = math.exp(-dt_s / self._tau)
-        self.value = phi * self.value + self._sigma * math.sqrt(1.0 - phi * phi) * \
-            self._rng.standard_normal(self._sigma.shape)
+        self.value = phi * self.value + self._sigma * math.sqrt(1.0 - phi * phi) * w
         return self.value
 
 
 class _WhiteWithBias:
     """3-axis sensor: truth + turn-on bias (uniform in +/- b, drawn once) + white noise.
 
-    The noise is drawn ``_BLOCK`` samples at a time (it runs every frame; one draw per frame
-    would cost more than the physics)."""
+    Bias plus noise is computed ``_BLOCK`` samples at a time (it runs every frame)."""
 
     _BLOCK = 1024
 
@@ -97,13 +129,17 @@ class _WhiteWithBias:
         self._rng = rng
         self.bias = rng.uniform(-bias_max, bias_max, 3)
         self.sigma = density * math.sqrt(rate_hz)
-        self._rows: list = []
+        self._rows: list[list[float]] = []
 
-    def measure(self, truth: np.ndarray) -> np.ndarray:
+    def measure(self, truth) -> tuple[float, float, float]:
+        """truth (3 floats) + bias + noise."""
         if not self._rows:
             block = self.bias + self.sigma * self._rng.standard_normal((self._BLOCK, 3))
-            self._rows = list(block[::-1])
-        return truth + self._rows.pop()
+            self._rows = block.tolist()
+            self._rows.reverse()
+        e = self._rows.pop()
+        x, y, z = truth
+        return (x + e[0], y + e[1], z + e[2])
 
 
 class Imu:
@@ -118,8 +154,9 @@ class Imu:
         self.accel = _WhiteWithBias(sensor_rng(seed, "accel"), cfg.accel.noise_density,
                                     cfg.accel.turn_on_bias, rate_hz)
 
-    def measure(self, omega_body: np.ndarray, accel_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(gyro, accel) measurements from the true body rates and specific force."""
+    def measure(self, omega_body, accel_body) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(gyro, accel) measurements (3 floats each) from the true body rates and specific
+        force (3 floats each; arrays work, Python floats are faster)."""
         return self.gyro.measure(omega_body), self.accel.measure(accel_body)
 
 
@@ -130,15 +167,16 @@ class Magnetometer:
     """
 
     def __init__(self, cfg: Sensors, seed: int) -> None:
-        self._rng = sensor_rng(seed, "mag")
-        self._field = tuple(cfg.mag.field_ned_gauss)
-        self._sigma = cfg.mag.noise_gauss
+        self._normals = _Normals(sensor_rng(seed, "mag"), 3)
+        self._field = tuple(float(c) for c in cfg.mag.field_ned_gauss)
+        self._sigma = float(cfg.mag.noise_gauss)
 
-    def measure(self, quat: np.ndarray) -> tuple[float, float, float]:
+    def measure(self, quat) -> tuple[float, float, float]:
         """m_body = R(q)^T m_ned + noise (R of :func:`quat_to_dcm`, written out: 50 Hz)."""
         w, x, y, z = (float(c) for c in quat)
         fn, fe, fd = self._field
-        nx, ny, nz = self._sigma * self._rng.standard_normal(3)
+        s = self._sigma
+        nx, ny, nz = (s * n for n in self._normals.next())
         r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
         r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
         r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
@@ -154,14 +192,14 @@ class Barometer:
     """
 
     def __init__(self, cfg: Sensors, seed: int) -> None:
-        self._rng = sensor_rng(seed, "baro")
-        self._white = cfg.baro.noise_m
-        self._walk = cfg.baro.random_walk_m
+        self._normals = _Normals(sensor_rng(seed, "baro"), 2)
+        self._white = float(cfg.baro.noise_m)
+        self._walk = float(cfg.baro.random_walk_m)
         self.drift_m = 0.0
 
     def measure(self, alt_m: float, dt_s: float) -> tuple[float, float]:
         """(pressure Pa, pressure altitude m) after ``dt_s`` seconds of drift."""
-        w = self._rng.standard_normal(2)
+        w = self._normals.next()
         self.drift_m += self._walk * math.sqrt(dt_s) * w[0]
         h = alt_m + self.drift_m + self._white * w[1]
         return isa_pressure(h), h
@@ -171,13 +209,13 @@ class PitotSensor:
     """Differential pressure (Pa): q = 0.5 rho Va^2 (1 + scale_error) + white noise."""
 
     def __init__(self, cfg: Sensors, seed: int) -> None:
-        self._rng = sensor_rng(seed, "airspeed")
-        self._sigma = cfg.airspeed.noise_pa
+        self._normals = _Normals(sensor_rng(seed, "airspeed"), 1)
+        self._sigma = float(cfg.airspeed.noise_pa)
         self._scale = 1.0 + cfg.airspeed.scale_error
 
     def measure(self, density: float, airspeed: float) -> float:
         return 0.5 * density * airspeed * airspeed * self._scale + \
-            self._sigma * float(self._rng.standard_normal())
+            self._sigma * self._normals.next()[0]
 
 
 @dataclass(frozen=True)
@@ -227,16 +265,19 @@ class Ahrs:
 
     def __init__(self, cfg: Sensors, seed: int) -> None:
         a = cfg.attitude
-        self._rng = sensor_rng(seed, "attitude")
-        self._white = np.radians([a.roll_pitch_deg, a.roll_pitch_deg, a.heading_deg])
-        self._gm = GaussMarkov(self._rng, np.array([math.radians(a.heading_gm_deg)]),
-                               a.heading_gm_tau_s)
+        rng = sensor_rng(seed, "attitude")
+        self._white = np.radians([a.roll_pitch_deg, a.roll_pitch_deg, a.heading_deg]).tolist()
+        self._gm = GaussMarkov(rng, math.radians(a.heading_gm_deg), a.heading_gm_tau_s)
+        self._normals = _Normals(rng, 4)     # per reading: 3 white, then the Gauss-Markov step
 
-    def measure(self, euler: np.ndarray, dt_s: float) -> np.ndarray:
+    def measure(self, euler, dt_s: float) -> tuple[float, float, float]:
         """(roll, pitch, yaw) rad, yaw wrapped to [-pi, pi)."""
-        out = np.asarray(euler, dtype=float) + self._white * self._rng.standard_normal(3)
-        out[2] = (out[2] + self._gm.step(dt_s)[0] + math.pi) % (2.0 * math.pi) - math.pi
-        return out
+        w0, w1, w2, g = self._normals.next()
+        r, p, y = (float(c) for c in euler)
+        s0, s1, s2 = self._white
+        yaw = y + s2 * w2
+        yaw = (yaw + self._gm.advance(dt_s, g) + math.pi) % (2.0 * math.pi) - math.pi
+        return (r + s0 * w0, p + s1 * w1, yaw)
 
 
 class SensorSuite:

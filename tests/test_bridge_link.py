@@ -1,0 +1,199 @@
+"""The bridge link's fast paths give exactly what pymavlink gives.
+
+``encode`` must produce the bytes of ``msg.pack(mav)`` for every message the bridge sends, and
+``MavlinkLink.receive`` must take, count and drop datagrams exactly as a fresh pymavlink parser
+per datagram does, whatever the bytes (random values from seeded generators, derandomised
+hypothesis runs).
+"""
+import math
+import socket
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import contract.mavlink as contract
+from pymavlink.dialects.v20 import common as mavlink2
+from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode
+
+# the messages the bridge sends, with a generator of random field values for each
+_U8, _U16, _I16 = (0, 255), (0, 65535), (-32768, 32767)
+_U32, _I32, _U64 = (0, 2**32 - 1), (-2**31, 2**31 - 1), (0, 2**64 - 1)
+
+
+def _args(rng, spec):
+    out = []
+    for s in spec:
+        if s == "f":
+            out.append(float(rng.choice([0.0, -0.0, 1.0])) if rng.random() < 0.2
+                       else float(rng.standard_normal() * 10.0 ** int(rng.integers(-3, 6))))
+        elif s == "q":
+            out.append([float(x) for x in rng.standard_normal(4)])
+        elif s == "c":
+            out.append([float(x) for x in rng.standard_normal(16)])
+        else:
+            lo, hi = s
+            out.append(0 if rng.random() < 0.2 else
+                       int(rng.integers(lo, hi, endpoint=True, dtype=np.uint64 if lo >= 0 else np.int64)))
+    return out
+
+
+SENT = {
+    mavlink2.MAVLink_hil_sensor_message: [_U64] + ["f"] * 13 + [_U32, _U8],
+    mavlink2.MAVLink_hil_gps_message: [_U64, _U8, _I32, _I32, _I32, _U16, _U16, _U16, _I16, _I16,
+                                       _I16, _U16, _U8, _U8, _U16],
+    mavlink2.MAVLink_attitude_message: [_U32] + ["f"] * 6,
+    mavlink2.MAVLink_global_position_int_message: [_U32, _I32, _I32, _I32, _I32, _I16, _I16,
+                                                   _I16, _U16],
+    mavlink2.MAVLink_vfr_hud_message: ["f", "f", _I16, _U16, "f", "f"],
+    mavlink2.MAVLink_sys_status_message: [_U32, _U32, _U32, _U16, _U16, _I16, (-128, 127),
+                                          _U16, _U16, _U16, _U16, _U16, _U16, _U32, _U32, _U32],
+    mavlink2.MAVLink_heartbeat_message: [_U8, _U8, _U8, _U32, _U8, _U8],
+    mavlink2.MAVLink_hil_state_quaternion_message: [_U64, "q", "f", "f", "f", _I32, _I32, _I32,
+                                                    _I16, _I16, _I16, _U16, _U16, _I16, _I16,
+                                                    _I16],
+    mavlink2.MAVLink_wind_cov_message: [_U64] + ["f"] * 8,
+    mavlink2.MAVLink_hil_actuator_controls_message: [_U64, "c", _U8, _U64],
+}
+
+
+@pytest.mark.parametrize("cls", list(SENT), ids=lambda c: c.msgname)
+def test_encode_is_pymavlink_pack_byte_for_byte(cls):
+    rng = np.random.default_rng(20261213)
+    for i in range(300):
+        mav = mavlink2.MAVLink(None, int(rng.integers(0, 256)), int(rng.integers(0, 256)))
+        mav.seq = int(rng.integers(0, 256))
+        msg = cls(*_args(rng, SENT[cls]))
+        assert encode(msg, mav) == msg.pack(mav), (cls.msgname, i)
+
+
+def test_encode_leaves_char_fields_and_signing_to_pymavlink():
+    mav = mavlink2.MAVLink(None, 1, 200)
+    text = mavlink2.MAVLink_statustext_message(4, b"bridge: seed 1 scenario 0123abcd")
+    assert encode(text, mav) == text.pack(mav)
+    mav.signing.secret_key = bytes(32)
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = 1000
+    msg = mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    signed = encode(msg, mav)
+    assert len(signed) == len(msg.get_payload()) + 12 + 13 and signed[2] == 1   # signed flag
+
+
+def _reference(data: bytes):
+    """(messages, malformed, unknown) of a fresh robust pymavlink parser, as the link counts."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception:
+        return [], 1, 0
+    good = [m for m in msgs if not isinstance(m, (mavlink2.MAVLink_unknown,
+                                                  mavlink2.MAVLink_bad_data))]
+    bad = sum(isinstance(m, mavlink2.MAVLink_bad_data) for m in msgs) + (parser.buf_len() > 0)
+    unknown = sum(isinstance(m, mavlink2.MAVLink_unknown) for m in msgs)
+    return good, bad, unknown
+
+
+def _same(a, b):
+    assert a.get_type() == b.get_type()
+    assert a.to_dict().keys() == b.to_dict().keys()
+    for key, x in a.to_dict().items():
+        y = b.to_dict()[key]
+        if isinstance(x, list):
+            assert np.array_equal(np.array(x), np.array(y), equal_nan=True), key
+        else:
+            assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), key
+    assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_crc()) == \
+        (b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_crc())
+    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+
+
+def _answer(rng) -> bytes:
+    mav = mavlink2.MAVLink(None, 1, int(rng.integers(0, 256)))
+    mav.seq = int(rng.integers(0, 256))
+    controls = [float(x) for x in rng.standard_normal(16)]
+    if rng.random() < 0.3:
+        controls[4:] = [0.0] * 12             # trailing zeros: a truncated payload on the wire
+    if rng.random() < 0.1:
+        controls[int(rng.integers(0, 4))] = math.nan
+    return mavlink2.MAVLink_hil_actuator_controls_message(
+        int(rng.integers(0, 2**40)), controls, 128, 1).pack(mav)
+
+
+def _variants(rng, good: bytes):
+    """The answer itself and corruptions of it: one flipped bit, a cut, bytes appended, a wrong
+    length byte, another message id, two frames in one datagram."""
+    flipped = bytearray(good)
+    flipped[int(rng.integers(0, len(good)))] ^= 1 << int(rng.integers(0, 8))
+    relength = bytearray(good)
+    relength[1] = (relength[1] + int(rng.integers(1, 255))) % 256
+    other_id = bytearray(good)
+    other_id[7] = int(rng.integers(0, 256))
+    return [good, bytes(flipped), good[:int(rng.integers(1, len(good)))],
+            good + rng.bytes(int(rng.integers(1, 20))), bytes(relength), bytes(other_id),
+            good + good]
+
+
+@pytest.fixture
+def pair():
+    link = MavlinkLink((contract.LOOPBACK, 0), None)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sender.bind((contract.LOOPBACK, 0))
+    yield link, sender
+    link.close()
+    sender.close()
+
+
+def _receive_all(link, sender, data):
+    sender.sendto(data, link.address)
+    before = (link.counters.malformed, link.counters.unknown)
+    got = link.receive(5.0)
+    return got, link.counters.malformed - before[0], link.counters.unknown - before[1]
+
+
+def test_received_answers_and_corruptions_are_what_pymavlink_makes_of_them(pair):
+    link, sender = pair
+    rng = np.random.default_rng(13)
+    fast = 0
+    for _ in range(150):
+        for data in _variants(rng, _answer(rng)):
+            want, bad, unknown = _reference(data)
+            got, got_bad, got_unknown = _receive_all(link, sender, data)
+            assert (got_bad, got_unknown) == (bad, unknown), data.hex()
+            assert len(got) == len(want), data.hex()
+            for a, b in zip(got, want):
+                _same(a, b)
+            fast += decode_actuator_controls(data) is not None
+    assert fast >= 150                            # the unchanged answers took the fast path
+
+
+@settings(max_examples=300, derandomize=True, deadline=None)
+@given(st.binary(min_size=0, max_size=120))
+def test_any_bytes_after_a_valid_header_are_judged_as_pymavlink_judges_them(pair_bytes):
+    header = struct.pack("<BBBBBBBHB", 253, len(pair_bytes), 0, 0, 7, 1, 1, 93, 0)
+    data = header + pair_bytes
+    want, bad, unknown = _reference(data)
+    link = MavlinkLink((contract.LOOPBACK, 0), None)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        got, got_bad, got_unknown = _receive_all(link, sender, data)
+    finally:
+        link.close()
+        sender.close()
+    assert (got_bad, got_unknown, len(got)) == (bad, unknown, len(want))
+    for a, b in zip(got, want):
+        _same(a, b)
+
+
+def test_receive_waits_for_one_datagram_and_learns_the_peer(pair):
+    link, sender = pair
+    assert link.receive(0.0) == [] and link.receive(0.01) == []
+    rng = np.random.default_rng(2)
+    a, b = _answer(rng), _answer(rng)
+    sender.sendto(a, link.address)
+    sender.sendto(b, link.address)
+    first, second = link.receive(1.0), link.receive(0.0)      # one datagram per call
+    assert [m.time_usec for m in first + second] == \
+        [_reference(a)[0][0].time_usec, _reference(b)[0][0].time_usec]
+    assert link.target == sender.getsockname() and link.counters.rx_datagrams == 2
