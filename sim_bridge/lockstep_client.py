@@ -4,6 +4,12 @@ Stands in for the companion in tests and benchmarks: it binds a UDP port, learns
 address from the first datagram, and answers each new HIL_SENSOR frame with one
 HIL_ACTUATOR_CONTROLS echoing its ``time_usec`` (lockstep flag set, armed). It can keep the raw
 payload bytes of every message it receives, per message type, to compare runs byte for byte.
+
+Unless it keeps messages or has an ``on_message`` callback it is lean, as a peer that uses only
+HIL_SENSOR would be: it walks the datagram's MAVLink 2 frames by their length bytes and decodes
+(pymavlink, CRC checked) only the HIL_SENSOR frames; a datagram it cannot walk exactly (a bad
+length, garbage) goes to the full parser. The answer is packed with the bridge's encoder
+(``sim_bridge.mavlink_io.encode``: the bytes pymavlink's ``pack`` gives).
 """
 from __future__ import annotations
 
@@ -14,8 +20,27 @@ from typing import Callable, Sequence
 
 import contract.mavlink as contract
 from pymavlink.dialects.v20 import common as mavlink2
+from sim_bridge.mavlink_io import encode
 
-__all__ = ["LockstepClient"]
+__all__ = ["LockstepClient", "hil_sensor_frames"]
+
+_HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+
+
+def hil_sensor_frames(data: bytes) -> list[bytes] | None:
+    """The HIL_SENSOR frames of a datagram of MAVLink 2 frames (others skipped by length), or
+    None if the datagram is not exactly a sequence of MAVLink 2 frames."""
+    out, i, n = [], 0, len(data)
+    while i < n:
+        if data[i] != 253 or i + 12 > n:
+            return None
+        end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if end > n:
+            return None
+        if data[i + 7] == _HIL_SENSOR_ID and not data[i + 8] and not data[i + 9]:
+            out.append(data[i:end])
+        i = end
+    return out
 
 
 class LockstepClient:
@@ -55,8 +80,22 @@ class LockstepClient:
         """Send the HIL_ACTUATOR_CONTROLS for the frame stamped ``time_usec``."""
         msg = mavlink2.MAVLink_hil_actuator_controls_message(
             time_usec, self.controls, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED, contract.LOCKSTEP_FLAG)
-        self.sock.sendto(msg.pack(self.mav), self.bridge)
+        self.sock.sendto(encode(msg, self.mav), self.bridge)
         self.answers += 1
+
+    def _messages(self, parser: mavlink2.MAVLink, data: bytes) -> list:
+        """The messages of a datagram the client looks at (lean: its HIL_SENSORs only)."""
+        if not (self.keep or self.on_message):
+            frames = hil_sensor_frames(data)
+            if frames is not None:
+                out = []
+                for f in frames:
+                    try:
+                        out.append(parser.decode(bytearray(f)))
+                    except mavlink2.MAVError:
+                        pass                   # a corrupted frame: nothing to answer
+                return out
+        return parser.parse_buffer(data) or []
 
     def serve(self, until_usec: int | None = None, idle_timeout_s: float = 5.0) -> None:
         """Answer frames until one stamped >= ``until_usec`` was answered, or the bridge has
@@ -70,7 +109,7 @@ class LockstepClient:
             except socket.timeout:
                 return
             self.bridge = peer
-            for m in parser.parse_buffer(data) or []:
+            for m in self._messages(parser, data):
                 name = m.get_type()
                 if name in self.keep:
                     self.payloads[name].append(bytes(m.get_payload()))

@@ -197,3 +197,44 @@ def test_receive_waits_for_one_datagram_and_learns_the_peer(pair):
     assert [m.time_usec for m in first + second] == \
         [_reference(a)[0][0].time_usec, _reference(b)[0][0].time_usec]
     assert link.target == sender.getsockname() and link.counters.rx_datagrams == 2
+
+
+def _frame_datagram(t_usec: int) -> bytes:
+    mav = mavlink2.MAVLink(None, 1, 200)
+    att = mavlink2.MAVLink_attitude_message(t_usec // 1000, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    sensor = mavlink2.MAVLink_hil_sensor_message(t_usec, *[0.5] * 13, 0x3F)
+    return att.pack(mav) + sensor.pack(mav)
+
+
+def test_lean_client_finds_the_hil_sensor_by_framing_and_falls_back_on_garbage():
+    from sim_bridge.lockstep_client import hil_sensor_frames
+    data = _frame_datagram(8333)
+    frames = hil_sensor_frames(data)
+    assert len(frames) == 1 and data.endswith(frames[0])
+    assert mavlink2.MAVLink(None).decode(bytearray(frames[0])).time_usec == 8333
+    assert hil_sensor_frames(data[:-1]) is None                  # truncated
+    assert hil_sensor_frames(b"\x00" + data) is None             # not a frame boundary
+    assert hil_sensor_frames(_frame_datagram(1)[:30]) is None
+
+
+def test_lean_client_answers_valid_frames_only(pair):
+    """The lean client (no kept messages, no callback) answers each HIL_SENSOR, echoing its
+    time, and does not answer one whose CRC is wrong."""
+    from sim_bridge.lockstep_client import LockstepClient
+    link, _ = pair
+    client = LockstepClient([0.1, -0.2, 0.3, 0.7])
+    try:
+        good = _frame_datagram(16667)
+        corrupt = bytearray(_frame_datagram(25000))
+        corrupt[-5] ^= 0x10
+        link.target = ("127.0.0.1", client.port)
+        for data in (good, bytes(corrupt), _frame_datagram(33333)):
+            link.send_raw(data)
+        client.serve(until_usec=33333, idle_timeout_s=5.0)
+        answers = [link.receive(2.0) for _ in range(2)]
+    finally:
+        client.close()
+    assert client.answers == 2 and link.receive(0.05) == []
+    assert [a[0].time_usec for a in answers] == [16667, 33333]
+    assert answers[0][0].controls[:4] == pytest.approx([0.1, -0.2, 0.3, 0.7])
+    assert answers[0][0].flags == contract.LOCKSTEP_FLAG
