@@ -1,29 +1,42 @@
-"""Lockstep real-time factor of the bridge with a trivial actuator client, and free-running rates.
+"""Lockstep real-time factor of the bridge with a trivial actuator client, and where the time goes.
 
-Run: ``PYTHONPATH=. python benchmarks/bridge_lockstep.py [--duration 60] [--repeat 3]``. Prints a
-table; every row is measured in this run on this machine.
+Run: ``PYTHONPATH=. python benchmarks/bridge_lockstep.py [--duration 60] [--repeat 3]``. Prints
+two tables; every number is measured in this run on this machine, the rounds interleaved (free
+running, lockstep, parts, round trip, then again) so a change of machine load hits all rows.
+
+Loops (first table):
 
 - JSBSim step: ``AerosondeFDM.step()`` alone;
 - step + state: plus reading the truth (``FDMState``) every frame;
 - hold-trim: the bridge loop with sensors and every MAVLink message encoded and sent, no peer;
 - lockstep: the bridge as a separate process (``python -m sim_bridge``), this process answering
-  every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (``sim_bridge.lockstep_client``).
+  every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (``sim_bridge.lockstep_client``, lean: it
+  pymavlink-decodes each frame's HIL_SENSOR, CRC checked, and packs the answer).
 
-Two real-time factors per row: wall (simulated time / wall time: what a user sees, and on a shared
+Two real-time factors per row: wall (simulated time / wall time: what a user sees; on a shared
 machine it depends on the other load, which the header reports) and CPU (simulated time / CPU time
 of the processes involved, bridge + client for lockstep: what an otherwise idle machine with a core
-per process would approach). The best of ``--repeat`` runs is reported.
+per process would approach). The best of ``--repeat`` rounds is reported.
+
+Ceiling (second table): 100x real time at 120 Hz leaves 83.3 us a frame for everything, and in
+lockstep the two processes run one after the other, so the bridge's frame work, the client's work
+and one UDP round trip between two processes must fit in it together. Each part is timed alone in
+this process (CPU time per frame); the round trip is a bare ping-pong with a child process using
+datagrams of the lockstep's sizes. What the measured lockstep costs beyond the sum of the parts is
+the price of switching processes every frame (caches refilled after each wake-up).
 """
 from __future__ import annotations
 
 import argparse
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
 
 RATE = 120.0
+BUDGET_100X_US = 1e6 / (100 * RATE)
 
 
 def free_running(frames: int) -> list[tuple[str, float, float]]:
@@ -77,21 +90,133 @@ def lockstep(duration_s: float, controls) -> tuple[float, float, int, float, flo
             bridge_cpu / frames * 1e6, client_cpu / frames * 1e6)
 
 
+def _cpu_us(body, items) -> float:
+    """CPU us per item of ``body(item)`` over ``items`` (one clock read around the loop)."""
+    c0 = time.process_time()
+    for item in items:
+        body(item)
+    return (time.process_time() - c0) / len(items) * 1e6
+
+
+def parts(frames: int) -> tuple[dict[str, float], int, int]:
+    """CPU us a frame of each part of a lockstep frame, each timed alone over ``frames`` frames
+    of a trimmed flight (states, datagrams and answers recorded first), and the mean sizes
+    (bytes) of a frame's datagram and of the answer.
+
+    Bridge: physics step, state read, sensors + encoding of the frame's messages (nothing
+    sent), decoding the answer, setting the controls. Client: finding and decoding the frame's
+    HIL_SENSOR, building and encoding the answer."""
+    from sim_bridge.bridge import start_vehicle
+    from sim_bridge.frames import FrameEncoder
+    from sim_bridge.lockstep_client import LockstepClient, hil_sensor_frames
+    from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode, mavlink2
+    from sim_bridge.scenario import Scenario
+
+    class Keep(MavlinkLink):
+        datagrams: list[bytes] = []
+
+        def flush(self) -> None:
+            self.datagrams.append(b"".join(self._queued))
+            self._queued.clear()
+
+    sc = Scenario()
+    fdm, tp = start_vehicle(sc)
+    states = []
+    for _ in range(frames):
+        states.append(fdm.state())
+        fdm.step()
+    link = Keep(("127.0.0.1", 0), None)
+    enc = FrameEncoder(sc, link)
+    client = LockstepClient(tp.controls)
+    parser = mavlink2.MAVLink(None)
+    ks = list(range(frames))
+    t = {"state read": _cpu_us(lambda k: fdm.state(), ks),
+         "sensors + encode": _cpu_us(lambda k: enc.send_frame(k, states[k]), ks)}
+    sensors = [parser.decode(bytearray(hil_sensor_frames(d)[-1])) for d in link.datagrams]
+
+    def answer(m):
+        return encode(mavlink2.MAVLink_hil_actuator_controls_message(
+            m.time_usec, client.controls, 128, 1), client.mav)
+    answers = [answer(m) for m in sensors]
+    commands = [decode_actuator_controls(a).controls[:4] for a in answers]
+    t["answer decode"] = _cpu_us(decode_actuator_controls, answers)
+    t["set controls"] = _cpu_us(fdm.set_controls, commands)
+    t["physics step"] = _cpu_us(lambda k: fdm.step(), ks)
+    t["client: HIL_SENSOR decode"] = _cpu_us(
+        lambda d: parser.decode(bytearray(hil_sensor_frames(d)[-1])), link.datagrams)
+    t["client: answer encode"] = _cpu_us(answer, sensors)
+    sizes = (sum(map(len, link.datagrams)) // frames, sum(map(len, answers)) // frames)
+    client.close()
+    link.close()
+    return t, *sizes
+
+
+def _echo(port: int) -> None:
+    """Child of :func:`round_trip`: answer each datagram with one of the size it names."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(5.0)
+    try:
+        while True:
+            data, peer = sock.recvfrom(65535)
+            sock.sendto(bytes(data[0]), peer)
+    except socket.timeout:
+        pass
+
+
+def round_trip(n: int, out_bytes: int, back_bytes: int) -> tuple[float, float]:
+    """(wall us, CPU us of this side) of a bare UDP round trip with a child process: a datagram
+    of ``out_bytes`` there, ``back_bytes`` back, blocking receives, ``n`` times."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--echo", str(port)])
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(5.0)
+    msg = bytes([min(back_bytes, 255)]) + bytes(max(out_bytes - 1, 0))
+    try:
+        for _ in range(200):                        # until the child listens
+            sock.sendto(msg, ("127.0.0.1", port))
+            try:
+                sock.recvfrom(65535)
+                break
+            except socket.timeout:
+                continue
+        w0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(n):
+            sock.sendto(msg, ("127.0.0.1", port))
+            sock.recvfrom(65535)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    finally:
+        sock.close()
+        child.wait(timeout=30)
+    return wall / n * 1e6, cpu / n * 1e6
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run")
-    p.add_argument("--repeat", type=int, default=3, help="runs per row; the best is reported")
+    p.add_argument("--repeat", type=int, default=3, help="rounds; the best of each row is reported")
+    p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     a = p.parse_args()
+    if a.echo is not None:
+        _echo(a.echo)
+        return 0
     from sim_bridge.scenario import Scenario
     from sim_bridge.trim import trim
 
     frames = round(a.duration * RATE)
     load = os.getloadavg()[0]
-    runs = [free_running(frames) for _ in range(a.repeat)]
-    rows = [(name, max(r[i][1] for r in runs), max(r[i][2] for r in runs))
-            for i, (name, _, _) in enumerate(runs[0])]
     controls = trim(lat_deg=Scenario().start.lat_deg).controls
-    ls = [lockstep(a.duration, controls) for _ in range(a.repeat)]
+    free, ls, part, trips = [], [], [], []
+    for _ in range(a.repeat):
+        free.append(free_running(frames))
+        ls.append(lockstep(a.duration, controls))
+        part.append(parts(min(frames, 2400)))
+        trips.append(round_trip(min(frames, 5000), part[-1][1], part[-1][2]))
+    rows = [(name, max(r[i][1] for r in free), max(r[i][2] for r in free))
+            for i, (name, _, _) in enumerate(free[0])]
     rows.append(("lockstep, trivial client (2 processes)", max(x[0] for x in ls),
                  max(x[1] for x in ls)))
     print(f"bridge benchmark: {a.duration:g} s simulated at {RATE:g} Hz, best of {a.repeat}, "
@@ -100,9 +225,37 @@ def main() -> int:
     for name, wall_fps, cpu_fps in rows:
         print(f"{name:40}{wall_fps:>10.0f}{wall_fps / RATE:>13.1f}{cpu_fps:>14.0f}"
               f"{cpu_fps / RATE:>13.1f}")
+    bridge_us, client_us = min(x[3] for x in ls), min(x[4] for x in ls)
     print(f"lockstep frames answered per run: {[x[2] for x in ls]}; CPU a frame: bridge "
-          f"{min(x[3] for x in ls):.0f} us, client {min(x[4] for x in ls):.0f} us (best runs)")
+          f"{bridge_us:.1f} us, client {client_us:.1f} us (best runs)")
+    print_ceiling(part, trips, bridge_us, client_us, 1e6 / max(x[0] for x in ls))
     return 0
+
+
+def print_ceiling(part, trips, bridge_us: float, client_us: float, wall_us: float) -> None:
+    """The second table: the 100x budget, each part's cost (best round), the sum, the measured."""
+    names = list(part[0][0])
+    best = {n: min(p[0][n] for p in part) for n in names}
+    trip_wall, trip_cpu = min(t[0] for t in trips), min(t[1] for t in trips)
+    bridge = sum(v for n, v in best.items() if not n.startswith("client"))
+    client = sum(v for n, v in best.items() if n.startswith("client"))
+    print(f"\nceiling: 100x real time at {RATE:g} Hz = {BUDGET_100X_US:.1f} us a frame for bridge, "
+          f"client and the exchange together (lockstep is serial); datagrams {part[0][1]} B "
+          f"out, {part[0][2]} B back")
+    print(f"{'part (CPU us a frame, timed alone)':48}{'us':>8}{'x real time alone':>20}")
+    lines = [(n, v) for n, v in best.items()]
+    lines += [("bridge work (sum)", bridge), ("client work (sum)", client),
+              ("bare UDP round trip, 2 processes (wall)", trip_wall),
+              ("  of which CPU of one side", trip_cpu),
+              ("sum: bridge + client + round trip", bridge + client + trip_wall),
+              ("measured lockstep: bridge CPU", bridge_us),
+              ("measured lockstep: client CPU", client_us),
+              ("measured lockstep: wall a frame", wall_us)]
+    for name, us in lines:
+        print(f"{name:48}{us:>8.1f}{1e6 / us / RATE:>20.1f}")
+    extra = bridge_us + client_us - (bridge + client + 2 * trip_cpu)
+    print(f"switching cost: the measured lockstep CPU exceeds the parts (and two round-trip "
+          f"sides) by {extra:.1f} us a frame")
 
 
 if __name__ == "__main__":

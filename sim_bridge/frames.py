@@ -126,15 +126,15 @@ class FrameEncoder:
         dt = self._dt_since("attitude", k)
         if self.sched["attitude"].due(k):
             a = self.ahrs = self.suite.ahrs.measure(state.euler, dt)
-            self.link.queue(mavlink2.MAVLink_attitude_message(
-                t_us // 1000, a[0], a[1], a[2], gyro[0], gyro[1], gyro[2]))
+            self.link.queue_values(mavlink2.MAVLink_attitude_message,
+                                   t_us // 1000, a[0], a[1], a[2], gyro[0], gyro[1], gyro[2])
         self._send_telemetry(k, t_us, state)
         self._send_truth(k, t_us, state)
         # HIL_SENSOR last: it closes the frame, so a peer answering it has seen the whole frame
-        sensor = self.link.queue(mavlink2.MAVLink_hil_sensor_message(
-            t_us, accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2],
-            self.mag[0], self.mag[1], self.mag[2], self.pressure_pa / 100.0, self.diff_pa / 100.0,
-            self.baro_alt_m, state.temperature_k - 273.15, flags))
+        sensor = self.link.queue_values(
+            mavlink2.MAVLink_hil_sensor_message, t_us, accel[0], accel[1], accel[2], gyro[0],
+            gyro[1], gyro[2], self.mag[0], self.mag[1], self.mag[2], self.pressure_pa / 100.0,
+            self.diff_pa / 100.0, self.baro_alt_m, state.temperature_k - 273.15, flags, 0)
         self.link.flush()
         return sensor
 
@@ -199,12 +199,12 @@ class FrameEncoder:
             vn, ve, vd = state.vel_ned.tolist()
             ax, ay, az = (a * (1000.0 / 9.80665) for a in state.accel_body.tolist())   # mG
             eas = state.airspeed * math.sqrt(state.density / 1.225)
-            self.link.queue(mavlink2.MAVLink_hil_state_quaternion_message(
-                t_us, state.quat.tolist(), p, q, r,
+            self.link.queue_values(
+                mavlink2.MAVLink_hil_state_quaternion_message, t_us, *state.quat.tolist(), p, q, r,
                 int(round(math.degrees(state.lat_rad) * 1e7)),
                 int(round(math.degrees(state.lon_rad) * 1e7)), int(round(state.alt_m * 1000.0)),
                 _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), _u16(eas * 100.0),
-                _u16(state.airspeed * 100.0), _i16(ax), _i16(ay), _i16(az)), truth=True)
+                _u16(state.airspeed * 100.0), _i16(ax), _i16(ay), _i16(az), truth=True)
         if sched["wind_cov"].due(k):
             wn, we, wd = state.wind_ned
             self.link.queue(mavlink2.MAVLink_wind_cov_message(

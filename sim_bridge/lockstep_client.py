@@ -14,6 +14,7 @@ length, garbage) goes to the full parser. The answer is packed with the bridge's
 from __future__ import annotations
 
 import socket
+import struct
 import time
 from collections import defaultdict
 from typing import Callable, Sequence
@@ -100,13 +101,13 @@ class LockstepClient:
     def serve(self, until_usec: int | None = None, idle_timeout_s: float = 5.0) -> None:
         """Answer frames until one stamped >= ``until_usec`` was answered, or the bridge has
         been silent for ``idle_timeout_s`` (wall clock; it ended)."""
-        self.sock.settimeout(idle_timeout_s)
+        _receive_timeout(self.sock, idle_timeout_s)
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
         while True:
             try:
                 data, peer = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except (socket.timeout, BlockingIOError):   # BlockingIOError: SO_RCVTIMEO expired
                 return
             self.bridge = peer
             for m in self._messages(parser, data):
@@ -130,6 +131,19 @@ class LockstepClient:
                 self.last_answered = m.time_usec
                 if done:
                     return
+
+
+def _receive_timeout(sock: socket.socket, timeout_s: float) -> None:
+    """Make ``sock``'s receives give up after ``timeout_s``: the kernel's SO_RCVTIMEO on a
+    blocking socket (one system call a receive, not poll + receive as Python's own timeout
+    does), or Python's timeout where the option is not available."""
+    sec = int(timeout_s)
+    usec = max(int((timeout_s - sec) * 1e6), 0 if sec else 1)   # 0 s 0 us would mean "never"
+    try:
+        sock.setblocking(True)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", sec, usec))
+    except (OSError, AttributeError, struct.error):
+        sock.settimeout(timeout_s)
 
 
 def _main() -> int:

@@ -27,7 +27,7 @@ from contract.mavlink import parse_address  # noqa: F401  (re-exported for the b
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode",
+__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values",
            "decode_actuator_controls"]
 
 _MAGIC_V2 = 253
@@ -75,7 +75,17 @@ def encode(msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink) -> bytes:
         values = _VALUES[cls] = _payload_values(cls)
     if values is None or mav.signing.sign_outgoing:
         return msg.pack(mav)
-    payload = cls.unpacker.pack(*values(msg)).rstrip(b"\0") or b"\0"
+    return encode_values(cls, mav, *values(msg))
+
+
+def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
+    """The MAVLink 2 frame of a ``cls`` message whose payload values are ``values`` in wire
+    order, arrays flattened (``cls.ordered_fieldnames``; for HIL_SENSOR, ATTITUDE and
+    HIL_STATE_QUATERNION that is the constructor's order): :func:`encode` without building the
+    message object. Unsigned ``mav`` only."""
+    if mav.signing.sign_outgoing:
+        raise ValueError("encode_values does not sign: use encode")
+    payload = cls.unpacker.pack(*values).rstrip(b"\0") or b"\0"
     msg_id = cls.id
     head = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                         msg_id & 0xFFFF, msg_id >> 16)
@@ -148,6 +158,13 @@ class MavlinkLink:
         """Encode ``msg`` from the sensors (or truth) component and queue it for :meth:`flush`;
         returns its bytes."""
         data = encode(msg, self.truth if truth else self.sensors)
+        self._queued.append(data)
+        return data
+
+    def queue_values(self, cls: type, *values, truth: bool = False) -> bytes:
+        """:meth:`queue` for a ``cls`` message given by its payload values in wire order
+        (:func:`encode_values`)."""
+        data = encode_values(cls, self.truth if truth else self.sensors, *values)
         self._queued.append(data)
         return data
 

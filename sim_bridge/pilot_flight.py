@@ -17,7 +17,7 @@ import numpy as np
 from contract.mavlink import COMP_SENSORS, COMP_TRUTH, SYSTEM_ID
 from sim_bridge.bridge import start_vehicle
 from sim_bridge.frames import FrameEncoder
-from sim_bridge.mavlink_io import mavlink2
+from sim_bridge.mavlink_io import encode_values, mavlink2
 from sim_bridge.scenario import Scenario, load_scenario
 
 #: bank sequence (start time s, bank deg): straight, right turn, straight, left turn, ...
@@ -36,7 +36,12 @@ class CaptureLink:
         self.messages: list = []
 
     def queue(self, msg, truth: bool = False) -> bytes:
-        data = msg.pack(self.truth if truth else self.sensors)
+        return self._keep(msg.pack(self.truth if truth else self.sensors), truth)
+
+    def queue_values(self, cls, *values, truth: bool = False) -> bytes:
+        return self._keep(encode_values(cls, self.truth if truth else self.sensors, *values), truth)
+
+    def _keep(self, data: bytes, truth: bool) -> bytes:
         if not truth:
             self.messages.append(self.parser.decode(bytearray(data)))
         return data

@@ -15,7 +15,7 @@ from hypothesis import given, settings, strategies as st
 
 import contract.mavlink as contract
 from pymavlink.dialects.v20 import common as mavlink2
-from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode
+from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode, encode_values
 
 # the messages the bridge sends, with a generator of random field values for each
 _U8, _U16, _I16 = (0, 255), (0, 65535), (-32768, 32767)
@@ -238,3 +238,21 @@ def test_lean_client_answers_valid_frames_only(pair):
     assert [a[0].time_usec for a in answers] == [16667, 33333]
     assert answers[0][0].controls[:4] == pytest.approx([0.1, -0.2, 0.3, 0.7])
     assert answers[0][0].flags == contract.LOCKSTEP_FLAG
+
+
+@pytest.mark.parametrize("cls", [mavlink2.MAVLink_hil_sensor_message,
+                                 mavlink2.MAVLink_attitude_message,
+                                 mavlink2.MAVLink_hil_state_quaternion_message],
+                         ids=lambda c: c.msgname)
+def test_encode_values_in_constructor_order_is_pack_for_the_per_frame_messages(cls):
+    """FrameEncoder passes these three by value, in the constructor's order, arrays flattened."""
+    rng = np.random.default_rng(7)
+    mav = mavlink2.MAVLink(None, 1, 200)
+    for _ in range(200):
+        mav.seq = int(rng.integers(0, 256))
+        args = _args(rng, SENT[cls])
+        flat = [x for a in args for x in (a if isinstance(a, list) else [a])]
+        assert encode_values(cls, mav, *flat) == cls(*args).pack(mav)
+    mav.signing.sign_outgoing = True
+    with pytest.raises(ValueError, match="sign"):
+        encode_values(cls, mav, *flat)
