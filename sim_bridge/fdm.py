@@ -6,7 +6,7 @@ velocity the air moves WITH (blowing towards), m/s. Controls are normalised as i
 (+aileron right roll, +elevator trailing edge down, +rudder trailing edge left) and throttle
 in [0, 1]; the surfaces deflect at most +/-25 deg (``DEFLECTION_MAX_RAD``).
 
-Speed matters (the bridge runs lockstep at >100x real time), so every property the wrapper
+Speed matters (the bridge runs lockstep as fast as both sides allow), so every property the wrapper
 touches each frame is looked up once as a JSBSim property node.
 """
 from __future__ import annotations

@@ -146,3 +146,12 @@ def test_mag_matches_the_rotation_matrix_for_any_attitude():
         q /= np.linalg.norm(q)
         np.testing.assert_allclose(mag.measure(q), quat_to_dcm(q).T @ SENSORS.mag.field_ned_gauss,
                                    atol=1e-12)
+
+
+def test_block_drawn_normals_are_the_per_call_draws():
+    """The sensors draw in blocks of 1024 calls; every call still gets exactly the numbers a
+    draw per call would give (across block boundaries), so readings are bit for bit the same."""
+    from sim_bridge.sensors import _Normals
+    blocks, per_call = _Normals(sensor_rng(5, "x"), 3), sensor_rng(5, "x")
+    for _ in range(2500):
+        assert blocks.next() == per_call.standard_normal(3).tolist()
