@@ -64,7 +64,8 @@ _VALUES: dict[type, Callable | None] = {}
 
 
 def encode(msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink) -> bytes:
-    """The MAVLink 2 frame of ``msg`` from ``mav``'s system, component and sequence number:
+    """The MAVLink 2 frame of ``msg`` from ``mav``'s system, component and sequence number,
+    which it then advances (as ``MAVLink.send`` does; each component counts its own frames):
     byte for byte ``msg.pack(mav)`` (payload trailing zeros stripped, CRC-16/MCRF4XX over header
     and payload plus the message's CRC extra). Signed links and char fields are left to
     pymavlink."""
@@ -74,7 +75,9 @@ def encode(msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink) -> bytes:
     except KeyError:
         values = _VALUES[cls] = _payload_values(cls)
     if values is None or mav.signing.sign_outgoing:
-        return msg.pack(mav)
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return data
     return encode_values(cls, mav, *values(msg))
 
 
@@ -89,6 +92,7 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
     msg_id = cls.id
     head = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                         msg_id & 0xFFFF, msg_id >> 16)
+    mav.seq = (mav.seq + 1) % 256
     body = head[1:] + payload
     return head[:1] + body + _CRC.pack(mcrf4xx(body + bytes((cls.crc_extra,)), 0xFFFF))
 

@@ -65,13 +65,17 @@ def test_encode_is_pymavlink_pack_byte_for_byte(cls):
         mav = mavlink2.MAVLink(None, int(rng.integers(0, 256)), int(rng.integers(0, 256)))
         mav.seq = int(rng.integers(0, 256))
         msg = cls(*_args(rng, SENT[cls]))
-        assert encode(msg, mav) == msg.pack(mav), (cls.msgname, i)
+        seq = mav.seq
+        expected = msg.pack(mav)          # pack does not advance the sequence number
+        assert encode(msg, mav) == expected, (cls.msgname, i)
+        assert mav.seq == (seq + 1) % 256, "encode advances the sender's sequence number"
 
 
 def test_encode_leaves_char_fields_and_signing_to_pymavlink():
     mav = mavlink2.MAVLink(None, 1, 200)
     text = mavlink2.MAVLink_statustext_message(4, b"bridge: seed 1 scenario 0123abcd")
-    assert encode(text, mav) == text.pack(mav)
+    expected = text.pack(mav)
+    assert encode(text, mav) == expected and mav.seq == 1
     mav.signing.secret_key = bytes(32)
     mav.signing.sign_outgoing = True
     mav.signing.timestamp = 1000
@@ -252,7 +256,21 @@ def test_encode_values_in_constructor_order_is_pack_for_the_per_frame_messages(c
         mav.seq = int(rng.integers(0, 256))
         args = _args(rng, SENT[cls])
         flat = [x for a in args for x in (a if isinstance(a, list) else [a])]
-        assert encode_values(cls, mav, *flat) == cls(*args).pack(mav)
+        expected = cls(*args).pack(mav)
+        assert encode_values(cls, mav, *flat) == expected
     mav.signing.sign_outgoing = True
     with pytest.raises(ValueError, match="sign"):
         encode_values(cls, mav, *flat)
+
+
+def test_each_component_numbers_its_frames_in_sequence():
+    """MAVLink's seq counts each sender's frames (mod 256), so a receiver can count losses."""
+    link = MavlinkLink((contract.LOOPBACK, 0), None)
+    try:
+        seqs = [link.queue_values(mavlink2.MAVLink_attitude_message, 1, *([0.0] * 6))[4]
+                for _ in range(300)]
+        truth = link.queue_values(mavlink2.MAVLink_attitude_message, 1, *([0.0] * 6), truth=True)
+    finally:
+        link.close()
+    assert seqs == [k % 256 for k in range(300)]
+    assert truth[4] == 0, "the truth component has its own counter"
