@@ -287,24 +287,30 @@ class Axis:
         self.u_hi = np.asarray(mpc.u_max, dtype=float)
         self._last = np.zeros_like(u_trim)
         self._hint = -1
+        self._zero_theta = np.zeros(mpc.n_theta)
+        self._zero_z = np.zeros(solution.n_z)
 
     def step(self, x: np.ndarray, d: np.ndarray) -> AxisResult:
-        """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs."""
+        """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs.
+
+        Kept lean (the law itself takes ~2 us, docs/mpqp.md): finiteness by one dot product
+        with zeros (NaN exactly when an entry is NaN or infinite), min/max for the clip
+        (what np.clip computes, without its overhead)."""
         t0 = time.perf_counter()
-        theta = np.concatenate([x, d])
-        finite = bool(np.all(np.isfinite(theta)))
-        # the table with the last region as hint: faster here than the tree (benchmarks/autopilot.py)
+        theta = np.concatenate((x, d))
+        finite = math.isfinite(theta.dot(self._zero_theta))
+        # the table with the last region as hint: the walk from it decides nearly every step
         z, region = (self.solution.evaluate_region(theta, self._hint, "table") if finite
                      else (None, -1))
         if region >= 0:
             self._hint = region
         elif finite:
             z = self.law.twin.solve(theta)
-        infeasible = z is None or not np.all(np.isfinite(z))
+        infeasible = z is None or not math.isfinite(z.dot(self._zero_z))
         du = self._last if infeasible else self.mpc.first_input(z, theta)
         slack = 0.0 if infeasible else float(z[-1])
-        clipped_du = np.clip(du, self.u_lo, self.u_hi)
-        clipped = bool(np.any(np.abs(clipped_du - du) > 1e-9))
+        clipped_du = np.minimum(np.maximum(du, self.u_lo), self.u_hi)
+        clipped = max(map(abs, (clipped_du - du).tolist())) > 1e-9
         self._last = clipped_du
         return AxisResult(u=self.u_trim + clipped_du, region=region, fallback=region < 0,
                           infeasible=infeasible, slack=slack, clipped=clipped,

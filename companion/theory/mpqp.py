@@ -72,7 +72,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .point_location import OUTSIDE, HyperplaneTree, RegionTable
+from .point_location import OUTSIDE, HyperplaneTree, RegionTable, RegionWalk, facet_neighbours
 
 PROBLEM_ARRAYS = ("Q", "H", "c", "A", "b", "F", "A_t", "b_t")
 SOLUTION_FORMAT = "mpflight-mpqp-solution"
@@ -306,6 +306,7 @@ class Solution:
         self._tree: HyperplaneTree | None = None
         self._tree_arrays: dict[str, np.ndarray] | None = None
         self._Kk = list(zip(self._K, self._k))
+        self._walk: RegionWalk | None = None
 
     @property
     def coverage(self) -> float:
@@ -320,28 +321,53 @@ class Solution:
                                         arrays=self._tree_arrays)
         return self._tree
 
+    @property
+    def walk(self) -> RegionWalk:
+        """The hinted hot path (:class:`RegionWalk`), built on first use: the facet neighbours
+        are located once, with the tree when it exists or is saved, else the table."""
+        if self._walk is None:
+            if self._tree is not None or self._tree_arrays is not None or len(self.table.f) > 4000:
+                locate = self.tree.locate
+            else:
+                locate = self.table.locate
+            pts = [r.vertices if r.vertices is not None else r.center for r in self.regions]
+            scale = max((float(np.abs(p).max()) for p in pts if p is not None and np.size(p)),
+                        default=1.0)
+            neighbours = facet_neighbours(self.table, [r.vertices for r in self.regions],
+                                          [r.center for r in self.regions], locate,
+                                          step=1e-6 * max(scale, 1.0))
+            self._walk = RegionWalk(self.table, self._K, self._k, neighbours)
+        return self._walk
+
     def locate(self, theta: np.ndarray, hint: int = OUTSIDE, method: str = "tree") -> int:
-        """Region of one parameter (``hint`` tried first), -1 outside; method tree or table."""
-        if method == "tree":
-            return self.tree.locate_one(theta, hint)
-        return self.table.locate_one(theta, hint)
+        """Region of one parameter, -1 outside; method tree or table. With a ``hint`` (the
+        previous step's region) the walk from it is tried first (:attr:`walk`)."""
+        return self.evaluate_region(theta, hint, method, need_z=False)[1]
 
     def evaluate(self, theta: np.ndarray, hint: int = OUTSIDE,
                  method: str = "tree") -> np.ndarray | None:
         return self.evaluate_region(theta, hint, method)[0]
 
-    def evaluate_region(self, theta: np.ndarray, hint: int = OUTSIDE,
-                        method: str = "tree") -> tuple[np.ndarray | None, int]:
+    def evaluate_region(self, theta: np.ndarray, hint: int = OUTSIDE, method: str = "tree",
+                        need_z: bool = True) -> tuple[np.ndarray | None, int]:
         """(z, region) for one parameter; pass the region back as the next call's ``hint``, as a
-        control loop does. (None, -1) outside. Kept lean: it is the online hot path."""
+        control loop does. (None, -1) outside. The online hot path: a hint goes to the walk
+        (one stacked product per region visited, z included); only when the walk finds no
+        region does ``method`` (the tree or the table scan) decide."""
         if type(theta) is not np.ndarray:
             theta = np.asarray(theta, dtype=float)
+        if hint >= 0:
+            found = (self._walk or self.walk).evaluate(theta, hint)
+            if found[1] >= 0:
+                return found
         if method == "tree":
-            r = (self._tree or self.tree).locate_one(theta, hint)
+            r = (self._tree or self.tree).locate_one(theta)
         else:
-            r = self.table.locate_one(theta, hint)
+            r = self.table.locate_one(theta)
         if r < 0:
             return None, OUTSIDE
+        if not need_z:
+            return None, r
         K, k = self._Kk[r]
         return K.dot(theta) + k, r
 

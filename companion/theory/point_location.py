@@ -305,3 +305,104 @@ class HyperplaneTree:
             ok = v.max(axis=1) <= self.table.tol
             out[todo[ok]] = r[ok]
         return out
+
+
+def facet_neighbours(table: RegionTable, vertices: list[np.ndarray | None],
+                     centers: list[np.ndarray | None], locate, step: float) -> list[list[int]]:
+    """For each region and each of its rows (facets), the region across that facet, -1 none.
+
+    Computed once, at load: the point ``step`` (units of theta) past the facet's centre (the
+    mean of the region's vertices on it; without vertices, the region's centre projected onto
+    the facet's hyperplane) is located by ``locate`` (a batch locator, e.g. ``table.locate``).
+    A facet on the boundary of the feasible set gets -1. In a partition that is not
+    facet-to-facet a facet has several neighbours: this keeps the one across its centre."""
+    E, f, o = table.E, table.f, table.offsets
+    points = np.zeros_like(E)
+    known = np.ones(len(f), dtype=bool)
+    for r in range(table.n_regions):
+        rows = slice(o[r], o[r + 1])
+        V = vertices[r] if r < len(vertices) else None
+        c = centers[r] if r < len(centers) else None
+        if V is not None and len(V):
+            gap = np.abs(V @ E[rows].T - f[rows])                # (vertices, rows)
+            on = gap <= 1e-7 * (1.0 + np.abs(V).max())
+            counts = on.sum(axis=0)
+            points[rows] = (on.T.astype(float) @ V) / np.maximum(counts, 1)[:, None]
+            known[rows] = counts > 0
+        elif c is not None:
+            points[rows] = c - (E[rows] @ c - f[rows])[:, None] * E[rows]
+        else:
+            known[rows] = False
+    out = np.full(len(f), OUTSIDE, dtype=np.int64)
+    if np.any(known):
+        out[known] = locate(points[known] + step * E[known])
+    owner = np.repeat(np.arange(table.n_regions), np.diff(o))
+    out[out == owner] = OUTSIDE
+    return [out[o[r]:o[r + 1]].tolist() for r in range(table.n_regions)]
+
+
+class RegionWalk:
+    """The explicit law's hot path for a control loop: start at the previous step's region and
+    walk across the most violated facet, evaluating location and the affine law in one product.
+
+    Region r is stored as one stacked matrix ``M_r = [E_r; 0; K_r]`` with ``c_r = [f_r; 1; -k_r]``
+    (the zero rows pad the facet block to a multiple of ``ROW_BLOCK``), so ``v = M_r theta - c_r``
+    gives in one numpy product both the facet residuals ``E_r theta - f_r`` (theta is inside when
+    their maximum is <= ``tol``, the test of :meth:`RegionTable.contains`) and the optimiser
+    ``z = K_r theta + k_r`` (the last rows of v; a padding row's residual is -1, never the
+    largest unless theta is deep inside). ``argmax`` of the residuals is both the containment
+    test and, on a miss, the facet to cross: the walk moves to the neighbour across it
+    (:func:`facet_neighbours`), visiting at most ``max_steps`` regions. A region is returned only
+    after its own test passed, so the walk never reports a wrong region; when it finds none (a
+    boundary of the feasible set, a facet without a neighbour, a cycle, too many steps)
+    :meth:`evaluate` returns ``(None, -1)`` and the caller's full locator (tree or table)
+    decides, so "outside" is exactly the full locator's answer."""
+
+    #: OpenBLAS's gemv works on blocks of 4 rows: with the K rows starting on a block boundary,
+    #: z is bitwise the z of ``K_r @ theta + k_r`` (tests/test_mpqp.py checks it)
+    ROW_BLOCK = 4
+
+    def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
+                 neighbours: list[list[int]], max_steps: int = 8):
+        self.tol = table.tol
+        self.max_steps = int(max_steps)
+        self.n_regions = table.n_regions
+        self.neighbours = neighbours
+        o, d = table.offsets, table.E.shape[1]
+        self._data = []
+        for r in range(self.n_regions):
+            m = int(o[r + 1] - o[r])
+            mp = -(-m // self.ROW_BLOCK) * self.ROW_BLOCK
+            M = np.zeros((mp + K.shape[1], d))
+            c = np.ones(mp + K.shape[1])
+            M[:m], c[:m] = table.E[o[r]:o[r + 1]], table.f[o[r]:o[r + 1]]
+            M[mp:], c[mp:] = K[r], -k[r]
+            self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m)))
+
+    def evaluate(self, theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+        """(z, region) found by walking from region ``hint``; (None, -1) if the walk found none.
+        ``theta``: a float ndarray (d,). One product per region visited, no loop over facets."""
+        if hint < 0:
+            return None, OUTSIDE
+        try:
+            M, c, m, nb = self._data[hint]
+        except IndexError:
+            return None, OUTSIDE
+        v = M.dot(theta) - c
+        i = v[:m].argmax()
+        if v[i] <= self.tol:
+            return v[m:], hint
+        return self._walk(theta, nb[i])
+
+    def _walk(self, theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
+        data, tol = self._data, self.tol
+        for _ in range(self.max_steps - 1):
+            if r < 0:
+                break
+            M, c, m, nb = data[r]
+            v = M.dot(theta) - c
+            i = v[:m].argmax()
+            if v[i] <= tol:
+                return v[m:], r
+            r = nb[i]
+        return None, OUTSIDE
