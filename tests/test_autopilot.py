@@ -228,6 +228,27 @@ def test_explicit_law_equals_online_twin(autopilot, axis):
     assert err_exact < 1e-8                    # daqp (active set) is exact
 
 
+def test_hinted_walk_gives_the_full_searchs_region_and_bits_on_a_flight(autopilot):
+    """The autopilot's hot path (the walk from the previous region, docs/mpqp.md) against the
+    full table search with the same hint, at every parameter of a noisy flight (climb, speed
+    step, turn), both axes: the same region and bitwise the same z; the walk, not the table
+    scan, resolved all hint misses but a few."""
+    log = fly(autopilot, WINDS["10@270"], noise_seed=5)
+    for axis in ("lon", "lat"):
+        sol = getattr(autopilot, axis).solution
+        hint, misses, walked = -1, 0, 0
+        for theta in log[f"theta_{axis}"]:
+            z, r = sol.evaluate_region(theta, hint, "table")
+            ref = sol.table.locate_one(theta, hint)
+            assert r == ref >= 0
+            assert np.array_equal(z, sol.regions[r].K.dot(theta) + sol.regions[r].k)
+            if hint >= 0 and not sol.table.contains(hint, theta):
+                misses += 1
+                walked += sol.walk.evaluate(theta, hint)[1] == r
+            hint = r
+        assert misses >= 5 and walked >= 0.9 * misses, axis
+
+
 # ----------------------------------------------------------------------------------------------
 # the safety net: random states within and beyond the envelope (issue 8's property line)
 # ----------------------------------------------------------------------------------------------

@@ -152,6 +152,69 @@ def _holders(sol, theta):
     return tuple(i for i, reg in enumerate(sol.regions) if reg.contains(theta))
 
 
+def _wandering(rng, n: int, half: float, step: float, jump_every: int) -> np.ndarray:
+    """A control loop's parameters: a random walk (steps of ``step``) reaching up to 10 % past the
+    box |theta| <= half (so some are outside), with a jump to a uniform point every
+    ``jump_every`` steps."""
+    d = rng.normal(scale=step, size=(n, 2))
+    out = np.empty((n, 2))
+    theta = np.zeros(2)
+    for i in range(n):
+        theta = rng.uniform(-half, half, 2) if i % jump_every == 0 else theta + d[i]
+        theta = np.clip(theta, -1.1 * half, 1.1 * half)
+        out[i] = theta
+    return out
+
+
+@pytest.mark.parametrize("with_vertices", [True, False])
+def test_walk_from_the_previous_region_agrees_with_the_full_search(di_solutions, with_vertices):
+    """The hinted path (``RegionWalk``): "outside" exactly when the table scan says so, a region
+    that holds theta (tol 1e-8) otherwise, z bitwise K theta + k of that region; and the walk
+    across the most violated facet, not the full search, resolves most hint misses. Without
+    vertices the facet neighbours come from the regions' centres: still exact."""
+    from companion.theory.point_location import RegionWalk, facet_neighbours
+    _, sol = di_solutions[(10, 10)]
+    if not with_vertices:
+        nb = facet_neighbours(sol.table, [None] * len(sol.regions),
+                              [r.center for r in sol.regions], sol.table.locate, 1e-5)
+        sol._walk = RegionWalk(sol.table, sol._K, sol._k, nb)
+    thetas = _wandering(np.random.default_rng(21), POINTS, 10.0, 0.4, 50)
+    full = sol.table.locate(thetas)
+    hint, misses, walked = -1, 0, 0
+    for theta, ref in zip(thetas, full):
+        z, r = sol.evaluate_region(theta, hint, "table")
+        assert (r < 0) == (ref < 0)
+        if r >= 0:
+            assert sol.table.violations(theta)[0, r] <= sol.table.tol
+            assert np.array_equal(z, sol.regions[r].K.dot(theta) + sol.regions[r].k)
+            if 0 <= hint != r and not sol.table.contains(hint, theta):
+                misses += 1
+                walked += sol.walk.evaluate(theta, hint)[1] == r
+        hint = r
+    assert np.mean(full < 0) > 0.02 and misses > 300
+    assert walked >= (0.95 if with_vertices else 0.8) * misses
+    sol._walk = None
+
+
+@pytest.mark.parametrize("d", range(1, 10))
+def test_walk_optimiser_is_bitwise_the_affine_law(d):
+    """The stacked product's K rows start on a ROW_BLOCK boundary, which makes z bitwise
+    ``K @ theta + k`` (what the law gave before the walk; the autopilot's outputs depend on it)
+    for every facet count 1..9 and optimiser size 1..6."""
+    from companion.theory.point_location import RegionTable, RegionWalk
+    rng = np.random.default_rng(100 + d)
+    sizes = [(m, nz) for m in range(1, 10) for nz in range(1, 7)]
+    for m, nz in sizes:
+        E = rng.normal(size=(m, d))
+        E /= np.linalg.norm(E, axis=1, keepdims=True)
+        table = RegionTable.from_lists([E], [np.full(m, 1e3)])
+        K, k = rng.normal(size=(1, nz, d)), rng.normal(size=(1, nz))
+        walk = RegionWalk(table, K, k, [[-1] * m])
+        for theta in rng.normal(size=(20, d)):
+            z, r = walk.evaluate(theta, 0)
+            assert r == 0 and np.array_equal(z, K[0].dot(theta) + k[0]), (m, nz)
+
+
 def test_solution_file_round_trip(tmp_path, di_solutions):
     problem, sol = di_solutions[(5, 5)]
     path = tmp_path / "sol.npz"

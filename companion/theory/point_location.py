@@ -359,7 +359,8 @@ class RegionWalk:
     decides, so "outside" is exactly the full locator's answer."""
 
     #: OpenBLAS's gemv works on blocks of 4 rows: with the K rows starting on a block boundary,
-    #: z is bitwise the z of ``K_r @ theta + k_r`` (tests/test_mpqp.py checks it)
+    #: z is bitwise the z of ``K_r @ theta + k_r`` (tests/test_mpqp.py checks it). Except for a
+    #: single optimiser row, which numpy computes as a dot product: then z is computed apart.
     ROW_BLOCK = 4
 
     def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
@@ -377,7 +378,8 @@ class RegionWalk:
             c = np.ones(mp + K.shape[1])
             M[:m], c[:m] = table.E[o[r]:o[r + 1]], table.f[o[r]:o[r + 1]]
             M[mp:], c[mp:] = K[r], -k[r]
-            self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m)))
+            apart = (K[r], k[r]) if K.shape[1] == 1 else None
+            self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m), apart))
 
     def evaluate(self, theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
         """(z, region) found by walking from region ``hint``; (None, -1) if the walk found none.
@@ -385,13 +387,13 @@ class RegionWalk:
         if hint < 0:
             return None, OUTSIDE
         try:
-            M, c, m, nb = self._data[hint]
+            M, c, m, nb, apart = self._data[hint]
         except IndexError:
             return None, OUTSIDE
         v = M.dot(theta) - c
         i = v[:m].argmax()
         if v[i] <= self.tol:
-            return v[m:], hint
+            return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
         return self._walk(theta, nb[i])
 
     def _walk(self, theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
@@ -399,10 +401,10 @@ class RegionWalk:
         for _ in range(self.max_steps - 1):
             if r < 0:
                 break
-            M, c, m, nb = data[r]
+            M, c, m, nb, apart = data[r]
             v = M.dot(theta) - c
             i = v[:m].argmax()
             if v[i] <= tol:
-                return v[m:], r
+                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
             r = nb[i]
         return None, OUTSIDE
