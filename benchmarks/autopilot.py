@@ -51,8 +51,8 @@ class OsqpQP:
 
 def solver_times(ap: Autopilot, thetas: np.ndarray, axis: str, solvers: dict | None = None
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Seconds per parameter: the explicit law (table with the previous region as hint, as the
-    autopilot does; NaN where it says outside) and each online solver (name -> ``solve(theta)``;
+    """Seconds per parameter: the explicit law as the autopilot calls it (``Axis.evaluate``: the
+    walk from the previous region, the table scan when it finds none; NaN where outside) and each online solver (name -> ``solve(theta)``;
     default the piqp twin), interleaved so that all see the same machine load. Returns
     (times, answers): name -> seconds (n,), and solver name -> z (n, nz), NaN rows where None."""
     ax = getattr(ap, axis)
@@ -62,7 +62,7 @@ def solver_times(ap: Autopilot, thetas: np.ndarray, axis: str, solvers: dict | N
     hint = -1
     for i, theta in enumerate(thetas):
         t0 = time.perf_counter()
-        _, region = ax.solution.evaluate_region(theta, hint, "table")
+        _, region = ax.evaluate(theta, hint)
         out["explicit"][i] = time.perf_counter() - t0 if region >= 0 else np.nan
         hint = region
         for name, solve in solvers.items():

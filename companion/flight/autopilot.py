@@ -289,6 +289,9 @@ class Axis:
         self._hint = -1
         self._zero_theta = np.zeros(mpc.n_theta)
         self._zero_z = np.zeros(solution.n_z)
+        #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
+        #: from the last region, the table scan when it finds none (faster here than the tree)
+        self.evaluate = solution.hinted("table")
 
     def step(self, x: np.ndarray, d: np.ndarray) -> AxisResult:
         """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs.
@@ -299,9 +302,7 @@ class Axis:
         t0 = time.perf_counter()
         theta = np.concatenate((x, d))
         finite = math.isfinite(theta.dot(self._zero_theta))
-        # the table with the last region as hint: the walk from it decides nearly every step
-        z, region = (self.solution.evaluate_region(theta, self._hint, "table") if finite
-                     else (None, -1))
+        z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
         if region >= 0:
             self._hint = region
         elif finite:

@@ -339,6 +339,14 @@ class Solution:
             self._walk = RegionWalk(self.table, self._K, self._k, neighbours)
         return self._walk
 
+    def hinted(self, method: str = "tree"):
+        """The explicit law for a control loop, ``law(theta, hint) -> (z, region)``, (None, -1)
+        outside: the walk from ``hint`` (:attr:`walk`), the full ``method`` search when it finds
+        no region. What :meth:`evaluate_region` does, one Python call shorter."""
+        def full(theta: np.ndarray) -> tuple[np.ndarray | None, int]:
+            return self.evaluate_region(theta, OUTSIDE, method)
+        return self.walk.with_fallback(full).evaluate
+
     def locate(self, theta: np.ndarray, hint: int = OUTSIDE, method: str = "tree") -> int:
         """Region of one parameter, -1 outside; method tree or table. With a ``hint`` (the
         previous step's region) the walk from it is tried first (:attr:`walk`)."""

@@ -15,6 +15,7 @@ belongs to the first region (lowest index) that holds it up to the tolerance ``t
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from operator import mul
 
@@ -355,8 +356,8 @@ class RegionWalk:
     (:func:`facet_neighbours`), visiting at most ``max_steps`` regions. A region is returned only
     after its own test passed, so the walk never reports a wrong region; when it finds none (a
     boundary of the feasible set, a facet without a neighbour, a cycle, too many steps)
-    :meth:`evaluate` returns ``(None, -1)`` and the caller's full locator (tree or table)
-    decides, so "outside" is exactly the full locator's answer."""
+    :meth:`evaluate` answers ``fallback(theta)``: the caller's full locator (tree or table),
+    so "outside" is exactly the full locator's answer."""
 
     #: OpenBLAS's gemv works on blocks of 4 rows: with the K rows starting on a block boundary,
     #: z is bitwise the z of ``K_r @ theta + k_r`` (tests/test_mpqp.py checks it). Except for a
@@ -364,11 +365,14 @@ class RegionWalk:
     ROW_BLOCK = 4
 
     def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
-                 neighbours: list[list[int]], max_steps: int = 8):
+                 neighbours: list[list[int]], max_steps: int = 8, fallback=None):
+        """``fallback(theta) -> (z, region)``: the answer when the walk finds no region (or no
+        hint is given); default (None, -1), i.e. "not found by the walk"."""
         self.tol = table.tol
         self.max_steps = int(max_steps)
         self.n_regions = table.n_regions
         self.neighbours = neighbours
+        self.fallback = fallback or _not_found
         o, d = table.offsets, table.E.shape[1]
         self._data = []
         for r in range(self.n_regions):
@@ -381,15 +385,21 @@ class RegionWalk:
             apart = (K[r], k[r]) if K.shape[1] == 1 else None
             self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m), apart))
 
+    def with_fallback(self, fallback) -> "RegionWalk":
+        """The same walk (shared arrays) answering ``fallback(theta)`` when it finds no region."""
+        other = copy.copy(self)
+        other.fallback = fallback
+        return other
+
     def evaluate(self, theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
-        """(z, region) found by walking from region ``hint``; (None, -1) if the walk found none.
+        """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
         ``theta``: a float ndarray (d,). One product per region visited, no loop over facets."""
         if hint < 0:
-            return None, OUTSIDE
+            return self.fallback(theta)
         try:
             M, c, m, nb, apart = self._data[hint]
         except IndexError:
-            return None, OUTSIDE
+            return self.fallback(theta)
         v = M.dot(theta) - c
         i = v[:m].argmax()
         if v[i] <= self.tol:
@@ -407,4 +417,8 @@ class RegionWalk:
             if v[i] <= tol:
                 return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
             r = nb[i]
-        return None, OUTSIDE
+        return self.fallback(theta)
+
+
+def _not_found(theta: np.ndarray) -> tuple[None, int]:
+    return None, OUTSIDE
