@@ -365,7 +365,7 @@ class RegionWalk:
     ROW_BLOCK = 4
 
     def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
-                 neighbours: list[list[int]], max_steps: int = 8, fallback=None):
+                 neighbours: list[list[int]], max_steps: int = 16, fallback=None):
         """``fallback(theta) -> (z, region)``: the answer when the walk finds no region (or no
         hint is given); default (None, -1), i.e. "not found by the walk"."""
         self.tol = table.tol
