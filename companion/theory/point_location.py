@@ -400,6 +400,7 @@ class RegionWalk:
             M, c, m, nb, apart = self._data[hint]
         except IndexError:
             return self.fallback(theta)
+        # the hint's check is _walk's loop body, written out: a hit then costs no loop set-up
         v = M.dot(theta) - c
         i = v[:m].argmax()
         if v[i] <= self.tol:
