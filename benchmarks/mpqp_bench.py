@@ -11,9 +11,11 @@ Online, every method solves the same QPs: the parameters visited by closed-loop 
 explicit controller (``--trajectories`` seeded random feasible initial states, ``--steps`` steps
 each), which is where a control loop meets them. Median time per QP of daqp and piqp (forming
 H theta + c and b + F theta included) and of the explicit law (region + full optimiser z): one
-call at a time by the vectorised table, by the hyperplane tree, and by the tree given the previous
-step's region as a hint; and, vectorised, all parameters in one call (time per parameter). The
-ratios daqp / explicit are measured in this run.
+call at a time by the vectorised table, by the hyperplane tree, and given the previous step's
+region as a hint (the walk across facets from it, then the tree: ``RegionWalk``); and,
+vectorised, all parameters in one call (time per parameter). daqp checks the parameter set
+first (as the explicit law, it says "outside" there); ``benchmarks/explicit_speed.py`` compares
+with daqp without that check. The ratios daqp / explicit are measured in this run.
 
 BLAS is limited to one thread (OPENBLAS_NUM_THREADS=1, set before numpy loads unless already
 set): these matrices are tiny, and on a shared 2-core machine BLAS threads only add latency.

@@ -1,6 +1,6 @@
 """Point location in a polyhedral partition: which critical region holds a parameter theta.
 
-Two locators over the same regions ``{theta : E_r theta <= f_r}``, both numpy-only (a solution
+Locators over the same regions ``{theta : E_r theta <= f_r}``, all numpy-only (a solution
 file loads and evaluates without scipy or a QP solver):
 
 * :class:`RegionTable`, the vectorised evaluator: every region's inequalities stacked into one
@@ -9,13 +9,19 @@ file loads and evaluates without scipy or a QP solver):
 * :class:`HyperplaneTree`, the binary search tree on hyperplanes of Tondel, Johansen and Bemporad
   (2003), as MPT3 builds it: each node tests one facet hyperplane ``h theta <= g``; a leaf lists
   the few regions that can still hold the parameter, which are then checked in full.
+* :class:`RegionWalk`, the control loop's hot path: from the previous step's region, one stacked
+  product per region gives the facet test and the affine law together, and a miss walks to the
+  neighbour across the most violated facet (:func:`facet_neighbours`, computed once at load);
+  the tree or the table decides only when the walk finds no region.
 
-Both return ``-1`` ("outside") for parameters in no region. A parameter on a shared boundary
-belongs to the first region (lowest index) that holds it up to the tolerance ``tol``.
+All return ``-1`` ("outside") for parameters in no region. A parameter on a shared boundary
+belongs to the first region (lowest index) that holds it up to the tolerance ``tol`` (with a
+hint: the hinted or walked-to region, if it holds it).
 """
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 from operator import mul
 
@@ -309,7 +315,8 @@ class HyperplaneTree:
 
 
 def facet_neighbours(table: RegionTable, vertices: list[np.ndarray | None],
-                     centers: list[np.ndarray | None], locate, step: float) -> list[list[int]]:
+                     centers: list[np.ndarray | None],
+                     locate: Callable[[np.ndarray], np.ndarray], step: float) -> list[list[int]]:
     """For each region and each of its rows (facets), the region across that facet, -1 none.
 
     Computed once, at load: the point ``step`` (units of theta) past the facet's centre (the
@@ -365,7 +372,8 @@ class RegionWalk:
     ROW_BLOCK = 4
 
     def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
-                 neighbours: list[list[int]], max_steps: int = 16, fallback=None):
+                 neighbours: list[list[int]], max_steps: int = 16,
+                 fallback: Callable[[np.ndarray], tuple] | None = None):
         """``fallback(theta) -> (z, region)``: the answer when the walk finds no region (or no
         hint is given); default (None, -1), i.e. "not found by the walk"."""
         self.tol = table.tol
@@ -385,7 +393,7 @@ class RegionWalk:
             apart = (K[r], k[r]) if K.shape[1] == 1 else None
             self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m), apart))
 
-    def with_fallback(self, fallback) -> "RegionWalk":
+    def with_fallback(self, fallback: Callable[[np.ndarray], tuple]) -> "RegionWalk":
         """The same walk (shared arrays) answering ``fallback(theta)`` when it finds no region."""
         other = copy.copy(self)
         other.fallback = fallback
