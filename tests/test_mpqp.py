@@ -174,26 +174,30 @@ def test_walk_from_the_previous_region_agrees_with_the_full_search(di_solutions,
     vertices the facet neighbours come from the regions' centres: still exact."""
     from companion.theory.point_location import RegionWalk, facet_neighbours
     _, sol = di_solutions[(10, 10)]
-    if not with_vertices:
+    K = np.array([r.K for r in sol.regions])
+    k = np.array([r.k for r in sol.regions])
+    if with_vertices:
+        walk, law = sol.walk, sol.hinted("table")
+    else:
         nb = facet_neighbours(sol.table, [None] * len(sol.regions),
                               [r.center for r in sol.regions], sol.table.locate, 1e-5)
-        sol._walk = RegionWalk(sol.table, sol._K, sol._k, nb)
+        walk = RegionWalk(sol.table, K, k, nb)
+        law = walk.with_fallback(lambda theta: sol.evaluate_region(theta, -1, "table")).evaluate
     thetas = _wandering(np.random.default_rng(21), POINTS, 10.0, 0.4, 50)
     full = sol.table.locate(thetas)
     hint, misses, walked = -1, 0, 0
     for theta, ref in zip(thetas, full):
-        z, r = sol.evaluate_region(theta, hint, "table")
+        z, r = law(theta, hint)
         assert (r < 0) == (ref < 0)
         if r >= 0:
             assert sol.table.violations(theta)[0, r] <= sol.table.tol
-            assert np.array_equal(z, sol.regions[r].K.dot(theta) + sol.regions[r].k)
+            assert np.array_equal(z, K[r].dot(theta) + k[r])
             if 0 <= hint != r and not sol.table.contains(hint, theta):
                 misses += 1
-                walked += sol.walk.evaluate(theta, hint)[1] == r
+                walked += walk.evaluate(theta, hint)[1] == r
         hint = r
     assert np.mean(full < 0) > 0.02 and misses > 300
     assert walked >= (0.95 if with_vertices else 0.8) * misses
-    sol._walk = None
 
 
 @pytest.mark.parametrize("d", range(1, 10))
