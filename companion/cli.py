@@ -47,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this much simulation time (default: until SIGTERM/SIGINT)")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign telemetry, obey only signed commands (docs/robustness.md)")
+    parser.add_argument("--home-item", action="store_true",
+                        help="number the GCS mission as ArduPilot does (wire item 0 is home), for MAVProxy and WPL workflows (docs/gcs.md)")
     parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                         help="extra run metadata for the log (repeatable), e.g. seed=3 wind=6@270")
 
@@ -74,7 +76,8 @@ def _metadata(args: argparse.Namespace) -> dict[str, str]:
             "estimator": args.estimator, "mission": args.mission or "",
             "home": args.home or "", "hold_until_start": str(args.hold_until_start),
             "signing": "on" if getattr(args, "signing_key", None) else "off",
-            "wind_in_mpc": str(not getattr(args, "no_wind_in_mpc", False))}
+            "wind_in_mpc": str(not getattr(args, "no_wind_in_mpc", False)),
+            "home_item": str(getattr(args, "home_item", False))}
     for kv in args.meta:
         key, sep, value = kv.partition("=")
         if not sep or not key:
@@ -112,7 +115,9 @@ def build(args: argparse.Namespace):
         log.metadata("controllers", {**controller.metadata(),
                                      "wind_estimator": wind.name if wind else "none"})
     core = Core(controller, CoreConfig(home=home, hold_until_start=args.hold_until_start,
-                                       signing_key=key), wind=wind, log=log)
+                                       signing_key=key,
+                                       home_item=getattr(args, "home_item", False)),
+                wind=wind, log=log)
     return core, log
 
 

@@ -59,12 +59,14 @@ class CoreConfig:
     """``control_period_us``: autopilot/guidance period (sim us); ``gps_latency_s``: age of a
     GPS fix when it arrives (reference/sensors.md); ``home``: home position (None: the first GPS
     fix); ``hold_until_start``: see the module docstring; ``signing_key``: the GCS link's
-    MAVLink 2 signing key (``companion.link.signing``; kept out of the repr)."""
+    MAVLink 2 signing key (``companion.link.signing``; kept out of the repr); ``home_item``:
+    ArduPilot's mission numbering towards the GCS (``GcsLink(home_item=True)``, docs/gcs.md)."""
     control_period_us: int = 50_000
     gps_latency_s: float = 0.1
     home: Home | None = None
     hold_until_start: bool = False
     signing_key: bytes | None = field(default=None, repr=False)
+    home_item: bool = False
 
 
 class Controller(Protocol):
@@ -100,7 +102,7 @@ class Core:
         self.registry = registry if registry is not None else Registry()
         self.link = GcsLink(lambda v: Navigator(v, self.registry, config.home),
                             validate=validate_mission, registry=self.registry,
-                            signing_key=config.signing_key)
+                            signing_key=config.signing_key, home_item=config.home_item)
         self.nav: Navigator = self.link.control
         self.bridge_mav = make_mav()
         self.meas = Measurements()

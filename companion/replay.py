@@ -127,7 +127,8 @@ def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float
     args = argparse.Namespace(home=run["home"] or None, mission=None,
                               estimator=estimator or run["estimator"],
                               controller=run["controller"], no_log=True, log=None, meta=[],
-                              hold_until_start=run["hold_until_start"] == "True")
+                              hold_until_start=run["hold_until_start"] == "True",
+                              home_item=run.get("home_item") == "True")
     core, _ = build(args)
     for name, value in sets.items():
         if name not in core.registry:

@@ -118,6 +118,8 @@ def companion_args(args: argparse.Namespace, mission_path: Path, mission, log_pa
         out += ["--signing-key", str(args.signing_key)]
     if getattr(args, "no_wind_in_mpc", False):
         out.append("--no-wind-in-mpc")
+    if getattr(args, "home_item", False):
+        out.append("--home-item")
     return out + (["--hold-until-start"] if hold else [])
 
 

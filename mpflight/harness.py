@@ -249,7 +249,7 @@ class SitlGcs:
 def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed: int = 1,
                turbulence: str = "none", mission: str | Path | Sequence | None = None,
                log: str | Path | None = None, estimator: str = "mhe",
-               controller: str = "mpc") -> Iterator[SitlGcs]:
+               controller: str = "mpc", home_item: bool = False) -> Iterator[SitlGcs]:
     """Start a lockstep pair and yield its :class:`SitlGcs`; stops both processes on any exit.
 
     ``scenario``: the mission file whose home and first waypoint set the start (over home, at the
@@ -258,6 +258,7 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     ``wind``: ``SPEED@FROM_DEG`` (m/s, degrees true it blows from). ``seed``: the bridge's
     sensor and turbulence seed. ``mission``: uploaded before yielding when given (a file, its
     home set first, or items). ``log``: the MCAP log path (default ``logs/<time>-<mission>``).
+    ``home_item``: ArduPilot's mission numbering towards the GCS (``mpflight sitl --home-item``).
     """
     from mpflight.fly import companion_args, prepare
     from mpflight.gcs_client import GcsClient
@@ -266,7 +267,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     scenario_path = Path(scenario) if scenario is not None else DEFAULT_MISSION
     args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed, realtime=False,
                               speedup=1.0, estimator=estimator, controller=controller,
-                              log=None if log is None else str(log), signing_key=None)
+                              log=None if log is None else str(log), signing_key=None,
+                              home_item=home_item)
     home_mission, _, _, log_path, scenario_text = prepare(args, scenario_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     toml = log_path.with_suffix(".scenario.toml")

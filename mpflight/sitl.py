@@ -4,6 +4,7 @@ Examples::
 
     mpflight sitl                                   # GCS telemetry to 127.0.0.1:14550
     mpflight sitl --wind 6@270 --gcs-target 127.0.0.1:14551 --duration 600
+    mpflight sitl --home-item                       # ArduPilot mission numbering, for MAVProxy
     mavproxy.py --master=udpin:127.0.0.1:14550      # then: wp load ..., arm throttle, mode auto
 
 The aircraft starts airborne over home (of ``--mission``'s file, default the default mission:
@@ -33,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where telemetry goes before a GCS speaks (default %(default)s)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after this many wall seconds (default: until interrupted)")
+    parser.add_argument("--home-item", action="store_true",
+                        help="ArduPilot's mission numbering (item 0 is home): for MAVProxy and WPL files; "
+                             "leave it off for MAVSDK and QGroundControl .plan workflows (docs/gcs.md)")
 
 
 def run(args: argparse.Namespace) -> int:

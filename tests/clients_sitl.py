@@ -1,0 +1,182 @@
+"""Helpers of the standard-client tests (MAVSDK-Python, MAVProxy) through ``mpflight sitl``.
+
+- :func:`sitl_process`: ``mpflight sitl`` as a subprocess (what a user types), telemetry sent to
+  a given loopback port where the client listens; stopped (SIGTERM, then SIGKILL) on every exit.
+- :func:`gcs_sent` / :func:`describe`: what the client actually sent to the vehicle, read back
+  from the companion's MCAP log (``/mavlink/in/raw`` frames from the ``gcs`` peer, decoded), as
+  labels such as ``COMMAND_LONG(MAV_CMD_COMPONENT_ARM_DISARM 1)``.
+- :func:`vehicle_sent`: the messages the vehicle sent to the GCS (``/mavlink/out/raw``).
+- :func:`distance_m`: horizontal distance between two positions (degrees), m.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+ROOT = Path(__file__).resolve().parent.parent
+PLAN = ROOT / "missions" / "default.plan"
+WAYPOINTS = ROOT / "missions" / "default.waypoints"
+#: wall-clock guard of ``mpflight sitl`` itself (it stops after this long even if orphaned)
+SITL_WALL_LIMIT_S = 1200
+#: not counted as "commands": periodic link keep-alives every GCS sends
+KEEPALIVE = {"HEARTBEAT"}
+
+
+@dataclass(frozen=True)
+class Sitl:
+    """A started ``mpflight sitl``: the port a GCS sends to, its MCAP log, the process."""
+    gcs_port: int
+    log: Path
+    proc: subprocess.Popen
+
+
+@contextlib.contextmanager
+def sitl_process(tmp_path: Path, client_port: int, *extra: str) -> Iterator[Sitl]:
+    """``mpflight sitl --gcs-target 127.0.0.1:<client_port> --log <tmp>/sitl.mcap EXTRA...``
+    (lockstep, the default mission's home as the start). Waits for its ``SITL gcs=`` line."""
+    from mpflight.pair import READY_TIMEOUT_S, _die_with_parent
+
+    log = tmp_path / "sitl.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mpflight", "sitl", "--mission", str(WAYPOINTS),
+         "--gcs-target", f"127.0.0.1:{client_port}", "--log", str(log),
+         "--duration", str(SITL_WALL_LIMIT_S), *extra],
+        cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, preexec_fn=_die_with_parent)
+    try:
+        line = _first_line(proc, READY_TIMEOUT_S)
+        assert line.startswith("SITL gcs="), f"mpflight sitl did not start: {line!r}"
+        fields = dict(kv.split("=", 1) for kv in line.split()[1:])
+        yield Sitl(int(fields["gcs"]), log, proc)
+    finally:
+        stop_process(proc, grace_s=20.0)
+
+
+def _first_line(proc: subprocess.Popen, timeout_s: float) -> str:
+    import selectors
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout_s):
+            return f"(no output within {timeout_s:g} s)"
+    line = proc.stdout.readline()
+    if not line:
+        return f"(exited {proc.wait()}: {proc.stderr.read()[-2000:]})"
+    return line
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 10.0) -> int:
+    """SIGTERM, wait ``grace_s`` (wall), then SIGKILL; returns the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _decode_frames(log: Path, direction: str) -> Iterator[tuple[int, Any]]:
+    """(sim time ns, pymavlink message) of the logged GCS-link frames of ``direction``."""
+    from companion.link.wire import make_mav
+    from companion.logread import open_log
+
+    mav = make_mav()
+    for t_ns, peer, raw in open_log(log).mavlink_frames(direction):
+        if peer != "gcs":
+            continue
+        try:
+            msg = mav.decode(bytearray(raw))
+        except Exception:   # a malformed frame the companion counted and ignored
+            continue
+        yield t_ns, msg
+
+
+def label(msg: Any) -> str:
+    """A short description of one GCS message: commands with their id name and params 1-3,
+    SET_MODE with its custom_mode, parameter requests with the name, others by type."""
+    kind = msg.get_type()
+    if kind in ("COMMAND_LONG", "COMMAND_INT"):
+        cmd = mavlink2.enums["MAV_CMD"].get(msg.command)
+        name = cmd.name if cmd is not None else str(msg.command)
+        params = " ".join(f"{p:g}" for p in (msg.param1, msg.param2, msg.param3))
+        return f"{kind}({name} {params})"
+    if kind == "SET_MODE":
+        return f"SET_MODE(base {msg.base_mode} custom {msg.custom_mode})"
+    if kind in ("PARAM_REQUEST_READ", "PARAM_SET"):
+        return f"{kind}({msg.param_id})"
+    if kind == "MISSION_COUNT":
+        return f"MISSION_COUNT({msg.count})"
+    return kind
+
+
+def gcs_sent(log: Path) -> list[tuple[int, Any]]:
+    """(sim time ns, message) of everything the GCS sent but its HEARTBEATs, in order."""
+    return [(t, m) for t, m in _decode_frames(log, "in") if m.get_type() not in KEEPALIVE]
+
+
+def vehicle_sent(log: Path) -> list[tuple[int, Any]]:
+    """(sim time ns, message) of everything the vehicle sent to the GCS, in order."""
+    return list(_decode_frames(log, "out"))
+
+
+def describe(messages: list[tuple[int, Any]]) -> str:
+    """Labels in order, runs of the same label folded as ``LABEL xN``."""
+    runs: list[list] = []
+    for _, msg in messages:
+        text = label(msg)
+        if runs and runs[-1][0] == text:
+            runs[-1][1] += 1
+        else:
+            runs.append([text, 1])
+    return ", ".join(text if n == 1 else f"{text} x{n}" for text, n in runs)
+
+
+def commands(messages: list[tuple[int, Any]]) -> list[tuple[int, str, tuple[float, ...]]]:
+    """(sim time ns, MAV_CMD name, params 1-7) of the COMMAND_LONG/INT messages, in order."""
+    out = []
+    for t, m in messages:
+        if m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            cmd = mavlink2.enums["MAV_CMD"].get(m.command)
+            p = (m.param1, m.param2, m.param3, m.param4)
+            out.append((t, cmd.name if cmd else str(m.command), p))
+    return out
+
+
+def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Horizontal distance (m) from (lat1, lon1) to (lat2, lon2), degrees."""
+    from companion.flight.geo import LocalFrame
+    north, east = LocalFrame(lat1, lon1, 0.0).to_ne(lat2, lon2)
+    return math.hypot(north, east)
+
+
+def acks(messages: list[tuple[int, Any]]) -> list[tuple[int, str, int]]:
+    """(sim time ns, MAV_CMD name, MAV_RESULT) of the vehicle's COMMAND_ACKs, in order."""
+    out = []
+    for t, m in messages:
+        if m.get_type() == "COMMAND_ACK":
+            cmd = mavlink2.enums["MAV_CMD"].get(m.command)
+            out.append((t, cmd.name if cmd else str(m.command), m.result))
+    return out
+
+
+def mode_changes(messages: list[tuple[int, Any]]) -> list[tuple[int, int]]:
+    """(sim time ns, custom_mode) of the vehicle's HEARTBEATs where custom_mode changed."""
+    out: list[tuple[int, int]] = []
+    for t, m in messages:
+        if m.get_type() == "HEARTBEAT" and (not out or out[-1][1] != m.custom_mode):
+            out.append((t, m.custom_mode))
+    return out
+
+
+def first_time(messages: list[tuple[int, Any]], kind: str, cond=lambda m: True) -> int | None:
+    """Sim time (ns) of the first message of type ``kind`` meeting ``cond``, None if none."""
+    return next((t for t, m in messages if m.get_type() == kind and cond(m)), None)

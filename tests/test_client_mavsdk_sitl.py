@@ -1,0 +1,166 @@
+"""MAVSDK-Python 4 (native library, unchanged) flies the default mission through ``mpflight sitl``.
+
+Issue 8, item 5. ``mpflight sitl`` (lockstep, MAVLink numbering: item 0 is the first item to
+fly) sends its telemetry to the port where MAVSDK listens (``udpin://``). MAVSDK discovers the
+vehicle, reads parameters, imports the shipped ``missions/default.plan`` with its own
+``mission_raw.import_qgroundcontrol_mission``, uploads it, downloads it and compares, arms,
+starts the mission, follows ``mission_raw`` progress to the end (the mission's last item is
+RTL: complete over home), switches to RTL with ``action.return_to_launch`` and sees the vehicle
+circle over home. Then the companion's MCAP log says what MAVSDK sent.
+
+Waits are on MAVSDK's own replies and on the simulated time the vehicle reports (ATTITUDE
+``time_boot_ms``, which MAVSDK gives as ``timestamp_us``); wall-clock timeouts only guard
+against a hang. In lockstep, simulated time runs as fast as the pair goes (several times real
+time here), while MAVSDK's timeouts are wall clock: the vehicle answers within milliseconds.
+"""
+from __future__ import annotations
+
+import asyncio
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # the `clients` extra
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.flight.mission_files import load_mission
+from companion.link.vehicle import Mode
+from tests.clients_sitl import (PLAN, acks, commands, describe, distance_m, first_time, gcs_sent,
+                                mode_changes, sitl_process, vehicle_sent)
+from tests.gcs_fake import free_udp_port
+
+#: wall-clock guard of the whole MAVSDK session (the flight is about 210 s simulated)
+SESSION_WALL_S = 900
+#: simulated seconds watched after RTL: more than one loiter circle (2 pi 80 m / 23 m/s = 22 s)
+RTL_WATCH_S = 40.0
+#: RTL ends on the circle through home (radius max(LOITER_RADIUS 80 m, the planner's turn
+#: radius at cruise, about 115 m here)): it passes over home once a circle and stays within
+#: its diameter
+HOME_PASS_M = 25.0
+HOME_CIRCLE_MAX_M = 300.0
+
+
+def _sim_s(att) -> float:
+    return att.timestamp_us * 1e-6
+
+
+async def _collect(gen, sink: list) -> None:
+    async for value in gen:
+        sink.append(value)
+
+
+async def _wait_for(what: str, cond, period_s: float = 0.05, timeout_s: float = SESSION_WALL_S):
+    """Poll ``cond()`` (a state check on what the subscriptions collected) until true."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while not cond():
+        assert loop.time() < end, f"MAVSDK: {what} not seen within {timeout_s:g} s wall"
+        await asyncio.sleep(period_s)
+
+
+async def _session(gcs_port: int) -> dict:
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    out: dict = {}
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{gcs_port}")
+        system = await sdk.first_autopilot(timeout_s=60.0)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        param, raw = ParamAsync(system), MissionRawAsync(system)
+        action, telemetry = ActionAsync(system), TelemetryAsync(system)
+        texts, progress, attitude, positions = [], [], [], []
+        tasks = [asyncio.ensure_future(_collect(gen, sink)) for gen, sink in (
+            (telemetry.subscribe_status_text(), texts),
+            (raw.subscribe_mission_progress(), progress),
+            (telemetry.subscribe_attitude_euler(), attitude),
+            (telemetry.subscribe_position(), positions))]
+        try:
+            out["params"] = {p.name: p.value for p in (await param.get_all_params()).float_params}
+            out["cruise"] = await param.get_param_float("AIRSPEED_CRUISE")
+            imported = await raw.import_qgroundcontrol_mission(str(PLAN))
+            items = list(imported.mission_items)
+            out["imported"] = items
+            await raw.upload_mission(items)
+            out["downloaded"] = list(await raw.download_mission())
+            out["home"] = await telemetry.home()
+            await action.arm()
+            await raw.start_mission()
+            await _wait_for("mission complete",
+                            lambda: any("Mission complete" in t.text for t in texts))
+            out["progress"] = [(p.current, p.total) for p in progress]
+            out["finished"] = await raw.is_mission_finished()
+            await _wait_for("attitude", lambda: attitude)
+            t_rtl = _sim_s(attitude[-1])
+            n_pos = len(positions)
+            await action.return_to_launch()
+            await _wait_for(f"{RTL_WATCH_S:g} s simulated after RTL",
+                            lambda: _sim_s(attitude[-1]) - t_rtl >= RTL_WATCH_S)
+            out["rtl_positions"] = positions[n_pos:]
+        finally:
+            for task in tasks:
+                task.cancel()
+    return out
+
+
+def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
+    client_port = free_udp_port()
+    with sitl_process(tmp_path, client_port) as sitl:
+        out = asyncio.run(asyncio.wait_for(_session(client_port), timeout=SESSION_WALL_S))
+    mission = load_mission(PLAN)
+    # parameters: the vehicle's whole table (docs/gcs.md), read as floats
+    assert len(out["params"]) == 20 and out["cruise"] == 23.0
+    # MAVSDK's own .plan importer: 7 items, item 0 the first waypoint (no home item)
+    imported, downloaded = out["imported"], out["downloaded"]
+    assert len(imported) == len(mission.items) == 7
+    for ours, theirs in zip(mission.items, imported):
+        assert theirs.command == ours.command and theirs.frame == ours.frame
+        assert abs(theirs.x - round(ours.x * 1e7)) <= 1 and abs(theirs.y - round(ours.y * 1e7)) <= 1
+    # the download gives back what was uploaded (seq, command, frame, position, params)
+    assert [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in downloaded] == \
+        [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in imported]
+    assert abs(out["home"].latitude_deg - mission.home_lat) < 1e-6
+    # progress to the end: every item became current, the last one (RTL) included
+    currents = [c for c, total in out["progress"] if total == 7]
+    assert set(range(7)) <= set(currents), out["progress"]
+    # after RTL the vehicle circles over home
+    rtl = out["rtl_positions"]
+    assert len(rtl) >= 10, len(rtl)
+    dist = [distance_m(mission.home_lat, mission.home_lon, p.latitude_deg, p.longitude_deg)
+            for p in rtl]
+    assert min(dist) <= HOME_PASS_M, f"RTL: never within {HOME_PASS_M} m of home: {min(dist):.0f} m"
+    assert max(dist) <= HOME_CIRCLE_MAX_M, f"RTL: {max(dist):.0f} m from home"
+    # what MAVSDK sent, from the companion's log, and what the vehicle answered
+    sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
+    print("MAVSDK sent:", describe(sent))
+    print("MAVSDK mission progress:", out["progress"], "finished:", out["finished"])
+    _check_mavsdk_traffic(sent, answered, imported)
+
+
+def _check_mavsdk_traffic(sent, answered, imported) -> None:
+    """The commands of the story, in order, each ACCEPTED; PX4's mode encoding for a generic
+    autopilot (DO_SET_MODE main mode 4 AUTO, sub-mode 4 MISSION / 5 RTL), read by the vehicle
+    as ArduPlane's AUTO (10) and RTL (11)."""
+    kinds = [m.get_type() for _, m in sent]
+    assert "PARAM_REQUEST_LIST" in kinds and "PARAM_REQUEST_READ" in kinds
+    assert [m.count for _, m in sent if m.get_type() == "MISSION_COUNT"] == [7]
+    wire = {m.seq: m for _, m in sent if m.get_type() == "MISSION_ITEM_INT"}
+    assert sorted(wire) == list(range(7))
+    assert [(m.command, m.frame, m.x, m.y, m.z) for _, m in sorted(wire.items())] == \
+        [(i.command, i.frame, i.x, i.y, i.z) for i in imported]
+    assert {m.seq for _, m in sent if m.get_type() == "MISSION_REQUEST_INT"} == set(range(7))
+    assert "MISSION_REQUEST_LIST" in kinds and "MISSION_ACK" in kinds
+    assert "MISSION_START" not in kinds and "SET_MODE" not in kinds
+    cmds = [(name, p[:3]) for _, name, p in commands(sent) if not name.startswith(
+        ("MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL"))]
+    assert [name for name, _ in cmds] == ["MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_DO_SET_MODE",
+                                          "MAV_CMD_DO_SET_MODE"], cmds
+    assert cmds[0][1][0] == 1 and cmds[1][1][1:] == (4, 4) and cmds[2][1][1:] == (4, 5)
+    story = [a for a in acks(answered) if a[1] in ("MAV_CMD_COMPONENT_ARM_DISARM",
+                                                   "MAV_CMD_DO_SET_MODE")]
+    assert [r for _, _, r in story] == [mavlink2.MAV_RESULT_ACCEPTED] * 3, story
+    modes = [mode for _, mode in mode_changes(answered)]
+    assert modes == [int(Mode.LOITER), int(Mode.AUTO), int(Mode.RTL)], modes
+    t_complete = first_time(answered, "STATUSTEXT", lambda m: "Mission complete" in m.text)
+    t_rtl = commands(sent)[-1][0]
+    assert t_complete is not None and t_complete < t_rtl
