@@ -180,3 +180,44 @@ def mode_changes(messages: list[tuple[int, Any]]) -> list[tuple[int, int]]:
 def first_time(messages: list[tuple[int, Any]], kind: str, cond=lambda m: True) -> int | None:
     """Sim time (ns) of the first message of type ``kind`` meeting ``cond``, None if none."""
     return next((t for t, m in messages if m.get_type() == kind and cond(m)), None)
+
+
+def check_upload(sent: list[tuple[int, Any]], expected: list[tuple[int, int, int, int, float]],
+                 item_type: str = "MISSION_ITEM_INT") -> None:
+    """One MISSION_COUNT of ``len(expected)``; every item sent once or more with (command,
+    frame, x, y, z) as ``expected`` (x, y degE7 for positions); the download asked for every
+    item (MISSION_REQUEST_LIST, then MISSION_REQUEST_INT for each seq)."""
+    kinds = [m.get_type() for _, m in sent]
+    assert [m.count for _, m in sent if m.get_type() == "MISSION_COUNT"] == [len(expected)]
+    wire = {m.seq: m for _, m in sent if m.get_type() == item_type}
+    assert sorted(wire) == list(range(len(expected))), sorted(wire)
+    got = [(m.command, m.frame, m.x, m.y, m.z) for _, m in sorted(wire.items())]
+    for seq, (have, want) in enumerate(zip(got, expected)):
+        assert have[:2] == want[:2] and abs(have[2] - want[2]) <= 1 and \
+            abs(have[3] - want[3]) <= 1 and abs(have[4] - want[4]) < 1e-3, (seq, have, want)
+    assert "MISSION_REQUEST_LIST" in kinds
+    assert {m.seq for _, m in sent if m.get_type() == "MISSION_REQUEST_INT"} == \
+        set(range(len(expected)))
+
+
+def check_flight_commands(sent: list[tuple[int, Any]], answered: list[tuple[int, Any]],
+                          expected: list[tuple[str, tuple[float, ...]]]) -> None:
+    """The GCS's commands, message requests left out, are exactly ``expected`` ((MAV_CMD name,
+    leading params), in order), each answered ACCEPTED; no MISSION_START or SET_MODE; the
+    vehicle's mode went LOITER -> AUTO -> RTL; the last command came after the vehicle's
+    "Mission complete"."""
+    from companion.link.vehicle import Mode
+
+    kinds = {m.get_type() for _, m in sent}
+    assert "MISSION_START" not in kinds and "SET_MODE" not in kinds
+    story = [(t, name, p) for t, name, p in commands(sent)
+             if name not in ("MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL")]
+    got = [(name, p[:len(want)]) for (_, name, p), (_, want) in zip(story, expected)]
+    assert len(story) == len(expected) and got == expected, story
+    names = {name for name, _ in expected}
+    results = [r for _, name, r in acks(answered) if name in names]
+    assert results == [mavlink2.MAV_RESULT_ACCEPTED] * len(expected), results
+    modes = [mode for _, mode in mode_changes(answered)]
+    assert modes == [int(Mode.LOITER), int(Mode.AUTO), int(Mode.RTL)], modes
+    t_complete = first_time(answered, "STATUSTEXT", lambda m: "Mission complete" in m.text)
+    assert t_complete is not None and t_complete < story[-1][0]

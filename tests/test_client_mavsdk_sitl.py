@@ -23,12 +23,9 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from pymavlink.dialects.v20 import common as mavlink2
-
 from companion.flight.mission_files import load_mission
-from companion.link.vehicle import Mode
-from tests.clients_sitl import (PLAN, acks, commands, describe, distance_m, first_time, gcs_sent,
-                                mode_changes, sitl_process, vehicle_sent)
+from tests.clients_sitl import (PLAN, check_flight_commands, check_upload, describe, distance_m,
+                                gcs_sent, sitl_process, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guard of the whole MAVSDK session (the flight is about 210 s simulated)
@@ -134,33 +131,11 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
     sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
     print("MAVSDK sent:", describe(sent))
     print("MAVSDK mission progress:", out["progress"], "finished:", out["finished"])
-    _check_mavsdk_traffic(sent, answered, imported)
-
-
-def _check_mavsdk_traffic(sent, answered, imported) -> None:
-    """The commands of the story, in order, each ACCEPTED; PX4's mode encoding for a generic
-    autopilot (DO_SET_MODE main mode 4 AUTO, sub-mode 4 MISSION / 5 RTL), read by the vehicle
-    as ArduPlane's AUTO (10) and RTL (11)."""
-    kinds = [m.get_type() for _, m in sent]
-    assert "PARAM_REQUEST_LIST" in kinds and "PARAM_REQUEST_READ" in kinds
-    assert [m.count for _, m in sent if m.get_type() == "MISSION_COUNT"] == [7]
-    wire = {m.seq: m for _, m in sent if m.get_type() == "MISSION_ITEM_INT"}
-    assert sorted(wire) == list(range(7))
-    assert [(m.command, m.frame, m.x, m.y, m.z) for _, m in sorted(wire.items())] == \
-        [(i.command, i.frame, i.x, i.y, i.z) for i in imported]
-    assert {m.seq for _, m in sent if m.get_type() == "MISSION_REQUEST_INT"} == set(range(7))
-    assert "MISSION_REQUEST_LIST" in kinds and "MISSION_ACK" in kinds
-    assert "MISSION_START" not in kinds and "SET_MODE" not in kinds
-    cmds = [(name, p[:3]) for _, name, p in commands(sent) if not name.startswith(
-        ("MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL"))]
-    assert [name for name, _ in cmds] == ["MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_DO_SET_MODE",
-                                          "MAV_CMD_DO_SET_MODE"], cmds
-    assert cmds[0][1][0] == 1 and cmds[1][1][1:] == (4, 4) and cmds[2][1][1:] == (4, 5)
-    story = [a for a in acks(answered) if a[1] in ("MAV_CMD_COMPONENT_ARM_DISARM",
-                                                   "MAV_CMD_DO_SET_MODE")]
-    assert [r for _, _, r in story] == [mavlink2.MAV_RESULT_ACCEPTED] * 3, story
-    modes = [mode for _, mode in mode_changes(answered)]
-    assert modes == [int(Mode.LOITER), int(Mode.AUTO), int(Mode.RTL)], modes
-    t_complete = first_time(answered, "STATUSTEXT", lambda m: "Mission complete" in m.text)
-    t_rtl = commands(sent)[-1][0]
-    assert t_complete is not None and t_complete < t_rtl
+    assert "PARAM_REQUEST_LIST" in {m.get_type() for _, m in sent}
+    check_upload(sent, [(i.command, i.frame, i.x, i.y, i.z) for i in imported])
+    # PX4's mode encoding, which MAVSDK uses for a generic autopilot: DO_SET_MODE main mode 4
+    # (AUTO) with sub-mode 4 (MISSION) to start, 5 (RTL) to return; the vehicle reads them as
+    # ArduPlane's AUTO (10) and RTL (11) (docs/gcs.md)
+    check_flight_commands(sent, answered, [("MAV_CMD_COMPONENT_ARM_DISARM", (1,)),
+                                           ("MAV_CMD_DO_SET_MODE", (1, 4, 4)),
+                                           ("MAV_CMD_DO_SET_MODE", (129, 4, 5))])
