@@ -168,6 +168,13 @@ def acks(messages: list[tuple[int, Any]]) -> list[tuple[int, str, int]]:
     return out
 
 
+def describe_acks(messages: list[tuple[int, Any]]) -> str:
+    """The vehicle's COMMAND_ACKs as ``MAV_CMD_X: RESULT`` in order."""
+    names = {k: v.name.removeprefix("MAV_RESULT_") for k, v in mavlink2.enums["MAV_RESULT"].items()}
+    return ", ".join(f"{name.removeprefix('MAV_CMD_')}: {names.get(r, r)}"
+                     for _, name, r in acks(messages))
+
+
 def mode_changes(messages: list[tuple[int, Any]]) -> list[tuple[int, int]]:
     """(sim time ns, custom_mode) of the vehicle's HEARTBEATs where custom_mode changed."""
     out: list[tuple[int, int]] = []

@@ -26,7 +26,8 @@ from pathlib import Path
 from companion.flight.mission_files import load_mission
 from companion.link.vehicle import Mode
 from tests.clients_sitl import (ROOT, WAYPOINTS, check_flight_commands, check_upload, describe,
-                                distance_m, gcs_sent, sitl_process, stop_process, vehicle_sent)
+                                describe_acks, distance_m, gcs_sent, sitl_process, stop_process,
+                                vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guards: a console reply, and the whole flight (about 210 s simulated)
@@ -180,6 +181,7 @@ def test_mavproxy_flies_the_default_waypoints_through_mpflight_sitl(tmp_path):
     sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
     print("MAVProxy typed:", mp.typed)
     print("MAVProxy sent:", describe(sent))
+    print("vehicle answered MAVProxy:", describe_acks(answered))
     # MAVProxy tries MAVFTP first (NAKed), then the parameter protocol
     kinds = [m.get_type() for _, m in sent]
     assert "FILE_TRANSFER_PROTOCOL" in kinds and "PARAM_REQUEST_LIST" in kinds

@@ -24,8 +24,8 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.flight.mission_files import load_mission
-from tests.clients_sitl import (PLAN, check_flight_commands, check_upload, describe, distance_m,
-                                gcs_sent, sitl_process, vehicle_sent)
+from tests.clients_sitl import (PLAN, check_flight_commands, check_upload, describe,
+                                describe_acks, distance_m, gcs_sent, sitl_process, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guard of the whole MAVSDK session (the flight is about 210 s simulated)
@@ -130,6 +130,7 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
     # what MAVSDK sent, from the companion's log, and what the vehicle answered
     sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
     print("MAVSDK sent:", describe(sent))
+    print("vehicle answered MAVSDK:", describe_acks(answered))
     print("MAVSDK mission progress:", out["progress"], "finished:", out["finished"])
     assert "PARAM_REQUEST_LIST" in {m.get_type() for _, m in sent}
     check_upload(sent, [(i.command, i.frame, i.x, i.y, i.z) for i in imported])
