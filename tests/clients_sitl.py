@@ -7,6 +7,8 @@
   labels such as ``COMMAND_LONG(MAV_CMD_COMPONENT_ARM_DISARM 1)``.
 - :func:`vehicle_sent`: the messages the vehicle sent to the GCS (``/mavlink/out/raw``).
 - :func:`distance_m`: horizontal distance between two positions (degrees), m.
+- :func:`mavsdk_system`: MAVSDK-Python as a ground station, listening on a UDP port, with the
+  vehicle it discovered.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, AsyncIterator, Iterator
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -26,6 +28,13 @@ PLAN = ROOT / "missions" / "default.plan"
 WAYPOINTS = ROOT / "missions" / "default.waypoints"
 #: wall-clock guard of ``mpflight sitl`` itself (it stops after this long even if orphaned)
 SITL_WALL_LIMIT_S = 1200
+#: simulated seconds watched after RTL: more than one loiter circle (2 pi 115 m / 23 m/s = 31 s)
+RTL_WATCH_S = 40.0
+#: RTL ends on the circle through home (radius max(LOITER_RADIUS 80 m, the planner's turn
+#: radius at cruise, about 115 m here)): it passes over home once a circle and stays within
+#: its diameter
+HOME_PASS_M = 25.0
+HOME_CIRCLE_MAX_M = 300.0
 #: not counted as "commands": periodic link keep-alives every GCS sends
 KEEPALIVE = {"HEARTBEAT"}
 
@@ -58,6 +67,20 @@ def sitl_process(tmp_path: Path, client_port: int, *extra: str) -> Iterator[Sitl
         yield Sitl(int(fields["gcs"]), log, proc)
     finally:
         stop_process(proc, grace_s=20.0)
+
+
+@contextlib.asynccontextmanager
+async def mavsdk_system(gcs_port: int, timeout_s: float) -> AsyncIterator[Any]:
+    """MAVSDK (component type GROUND_STATION) on ``udpin://127.0.0.1:<gcs_port>``; yields the
+    first autopilot it discovers within ``timeout_s`` (wall) seconds."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{gcs_port}")
+        system = await sdk.first_autopilot(timeout_s=timeout_s)
+        assert system is not None, "MAVSDK did not discover the vehicle"
+        yield system
 
 
 def _first_line(proc: subprocess.Popen, timeout_s: float) -> str:
@@ -149,6 +172,15 @@ def commands(messages: list[tuple[int, Any]]) -> list[tuple[int, str, tuple[floa
             p = (m.param1, m.param2, m.param3, m.param4)
             out.append((t, cmd.name if cmd else str(m.command), p))
     return out
+
+
+def check_over_home(home: tuple[float, float], positions: list[tuple[float, float]]) -> None:
+    """The (lat, lon) ``positions`` (degrees) watched after RTL: at least 10, one within
+    :data:`HOME_PASS_M` of ``home``, none beyond :data:`HOME_CIRCLE_MAX_M`."""
+    assert len(positions) >= 10, len(positions)
+    dist = [distance_m(*home, lat, lon) for lat, lon in positions]
+    assert min(dist) <= HOME_PASS_M, f"RTL: never within {HOME_PASS_M} m of home: {min(dist):.0f} m"
+    assert max(dist) <= HOME_CIRCLE_MAX_M, f"RTL: {max(dist):.0f} m from home"
 
 
 def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:

@@ -25,18 +25,14 @@ from pathlib import Path
 
 from companion.flight.mission_files import load_mission
 from companion.link.vehicle import Mode
-from tests.clients_sitl import (ROOT, WAYPOINTS, check_flight_commands, check_upload, describe,
-                                describe_acks, distance_m, gcs_sent, sitl_process, stop_process,
-                                vehicle_sent)
+from tests.clients_sitl import (ROOT, RTL_WATCH_S, WAYPOINTS, check_flight_commands,
+                                check_over_home, check_upload, describe, describe_acks, gcs_sent,
+                                sitl_process, stop_process, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guards: a console reply, and the whole flight (about 210 s simulated)
 REPLY_WALL_S = 60.0
 FLIGHT_WALL_S = 900.0
-#: as in the MAVSDK test: after RTL, more than one circle through home is watched
-RTL_WATCH_S = 40.0
-HOME_PASS_M = 25.0
-HOME_CIRCLE_MAX_M = 300.0
 #: a waypoint line of ``wp list``: command frame lat lon alt p1= ... (MAVProxy's format)
 WP_LINE = re.compile(r"(\d+) (\d+) (-?[\d.]+) (-?[\d.]+) (-?[\d.]+) p1=")
 #: a line of ``watch GLOBAL_POSITION_INT``
@@ -54,7 +50,7 @@ class Console:
         self.lines: list[str] = []
         self.typed: list[str] = []
         self._cond = threading.Condition()
-        self._mark = 0
+        self._mark = 0          # lines before this index were printed before the last command
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
@@ -72,20 +68,23 @@ class Console:
         self.proc.stdin.flush()
 
     def expect(self, pattern: str, timeout_s: float = REPLY_WALL_S) -> re.Match:
-        """The first line since the last typed command (or the last match) matching ``pattern``."""
+        """The first line printed since the last typed command that matches ``pattern``."""
+        return self.collect(pattern, lambda found: len(found) >= 1, timeout_s)[0]
+
+    def collect(self, pattern: str, enough, timeout_s: float = REPLY_WALL_S) -> list[re.Match]:
+        """The matches of ``pattern`` among the lines printed since the last typed command,
+        waiting until ``enough(matches)`` holds (so the order of a command's replies, e.g. an
+        ACK and the HEARTBEAT showing the new mode, does not matter)."""
         rx = re.compile(pattern)
         end = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                for i in range(self._mark, len(self.lines)):
-                    found = rx.search(self.lines[i])
-                    if found:
-                        self._mark = i + 1
-                        return found
-                self._mark = len(self.lines)
+                found = [m for line in self.lines[self._mark:] if (m := rx.search(line))]
+                if enough(found):
+                    return found
                 left = end - time.monotonic()
                 assert left > 0 and self.proc.poll() is None, (
-                    f"MAVProxy: no line matching {pattern!r} within {timeout_s:g} s "
+                    f"MAVProxy: not enough lines matching {pattern!r} within {timeout_s:g} s "
                     f"(exit {self.proc.poll()}); typed {self.typed}; last lines:\n"
                     + "\n".join(self.lines[-30:]))
                 self._cond.wait(min(left, 1.0))
@@ -127,10 +126,9 @@ def _fly(mp: Console) -> dict:
     out["upload_ack"] = mp.expect(r"Got MISSION_ACK: TYPE_MISSION: (\w+)").group(1)
     mp.type("wp list")
     count = int(mp.expect(r"Requesting (\d+) waypoints").group(1))
-    out["listed"] = []
-    for _ in range(count):
-        g = mp.expect(WP_LINE.pattern).groups()
-        out["listed"].append((int(g[0]), int(g[1]), float(g[2]), float(g[3]), float(g[4])))
+    listed = mp.collect(WP_LINE.pattern, lambda found: len(found) >= count)
+    out["listed"] = [(int(g[0]), int(g[1]), float(g[2]), float(g[3]), float(g[4]))
+                     for g in (m.groups() for m in listed)]
     mp.type("arm throttle")
     out["arm"] = mp.expect(r"COMPONENT_ARM_DISARM: (\w+)").group(1)
     mp.type("mode AUTO")
@@ -141,10 +139,10 @@ def _fly(mp: Console) -> dict:
     out["rtl"] = mp.expect(r"DO_SET_MODE: (\w+)").group(1)
     mp.expect(r"Mode RTL")
     mp.type("watch GLOBAL_POSITION_INT")
-    seen = []
-    while not seen or seen[-1][0] - seen[0][0] < RTL_WATCH_S * 1000:
-        t, lat, lon = mp.expect(GPI_LINE.pattern).groups()
-        seen.append((int(t), int(lat) * 1e-7, int(lon) * 1e-7))
+    watched = mp.collect(GPI_LINE.pattern, lambda found: len(found) > 1 and (
+        int(found[-1].group(1)) - int(found[0].group(1)) >= RTL_WATCH_S * 1000))
+    seen = [(int(t), int(lat) * 1e-7, int(lon) * 1e-7) for t, lat, lon in
+            (m.groups() for m in watched)]
     mp.type("watch")
     out["rtl_positions"] = seen
     out["waypoint_lines"] = [int(m.group(1)) for line in mp.lines
@@ -174,10 +172,8 @@ def test_mavproxy_flies_the_default_waypoints_through_mpflight_sitl(tmp_path):
     assert (out["arm"], out["auto"], out["rtl"]) == ("ACCEPTED",) * 3
     # MAVProxy showed every mission item becoming current (wire numbers 1..7)
     assert set(range(1, 8)) <= set(out["waypoint_lines"]), out["waypoint_lines"]
-    dist = [distance_m(mission.home_lat, mission.home_lon, lat, lon)
-            for _, lat, lon in out["rtl_positions"]]
-    assert min(dist) <= HOME_PASS_M, f"RTL: never within {HOME_PASS_M} m of home: {min(dist):.0f} m"
-    assert max(dist) <= HOME_CIRCLE_MAX_M, f"RTL: {max(dist):.0f} m from home"
+    check_over_home((mission.home_lat, mission.home_lon),
+                    [(lat, lon) for _, lat, lon in out["rtl_positions"]])
     sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
     print("MAVProxy typed:", mp.typed)
     print("MAVProxy sent:", describe(sent))

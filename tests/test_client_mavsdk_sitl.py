@@ -17,26 +17,19 @@ from __future__ import annotations
 
 import asyncio
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk   # the `clients` extra
-from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.action import ActionAsync   # the `clients` extra
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.flight.mission_files import load_mission
-from tests.clients_sitl import (PLAN, check_flight_commands, check_upload, describe,
-                                describe_acks, distance_m, gcs_sent, sitl_process, vehicle_sent)
+from tests.clients_sitl import (PLAN, RTL_WATCH_S, check_flight_commands, check_over_home,
+                                check_upload, describe, describe_acks, gcs_sent, mavsdk_system,
+                                sitl_process, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guard of the whole MAVSDK session (the flight is about 210 s simulated)
 SESSION_WALL_S = 900
-#: simulated seconds watched after RTL: more than one loiter circle (2 pi 80 m / 23 m/s = 22 s)
-RTL_WATCH_S = 40.0
-#: RTL ends on the circle through home (radius max(LOITER_RADIUS 80 m, the planner's turn
-#: radius at cruise, about 115 m here)): it passes over home once a circle and stays within
-#: its diameter
-HOME_PASS_M = 25.0
-HOME_CIRCLE_MAX_M = 300.0
 
 
 def _sim_s(att) -> float:
@@ -58,12 +51,8 @@ async def _wait_for(what: str, cond, period_s: float = 0.05, timeout_s: float = 
 
 
 async def _session(gcs_port: int) -> dict:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out: dict = {}
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{gcs_port}")
-        system = await sdk.first_autopilot(timeout_s=60.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_system(gcs_port, timeout_s=60.0) as system:
         param, raw = ParamAsync(system), MissionRawAsync(system)
         action, telemetry = ActionAsync(system), TelemetryAsync(system)
         texts, progress, attitude, positions = [], [], [], []
@@ -122,11 +111,8 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
     assert set(range(7)) <= set(currents), out["progress"]
     # after RTL the vehicle circles over home
     rtl = out["rtl_positions"]
-    assert len(rtl) >= 10, len(rtl)
-    dist = [distance_m(mission.home_lat, mission.home_lon, p.latitude_deg, p.longitude_deg)
-            for p in rtl]
-    assert min(dist) <= HOME_PASS_M, f"RTL: never within {HOME_PASS_M} m of home: {min(dist):.0f} m"
-    assert max(dist) <= HOME_CIRCLE_MAX_M, f"RTL: {max(dist):.0f} m from home"
+    check_over_home((mission.home_lat, mission.home_lon),
+                    [(p.latitude_deg, p.longitude_deg) for p in rtl])
     # what MAVSDK sent, from the companion's log, and what the vehicle answered
     sent, answered = gcs_sent(sitl.log), vehicle_sent(sitl.log)
     print("MAVSDK sent:", describe(sent))

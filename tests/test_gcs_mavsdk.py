@@ -1,6 +1,6 @@
 """MAVSDK-Python 4 (native library, from PyPI), unchanged, against the demo vehicle server.
 
-Optional: the module is skipped when ``mavsdk`` is not installed (it is in the ``test`` extra).
+Needs ``mavsdk``: the ``clients`` extra, which the ``test`` extra includes.
 Waits are on MAVSDK's own replies with wall-clock guards, never on sleeps.
 """
 from __future__ import annotations
@@ -8,12 +8,12 @@ from __future__ import annotations
 import asyncio
 
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # in the test extra
-from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.action import ActionAsync  # the clients extra
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from tests.clients_sitl import mavsdk_system
 from tests.gcs_fake import demo_server
 
 WAYPOINTS = [(63.4400, 10.3951, 120.0), (63.4400, 10.4200, 140.0), (63.4305, 10.4200, 120.0),
@@ -21,12 +21,8 @@ WAYPOINTS = [(63.4400, 10.3951, 120.0), (63.4400, 10.4200, 140.0), (63.4305, 10.
 
 
 async def _session(gcs_port: int) -> dict:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out = {}
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{gcs_port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the vehicle"
+    async with mavsdk_system(gcs_port, timeout_s=10.0) as system:
         param, mission = ParamAsync(system), MissionAsync(system)
         action, telemetry = ActionAsync(system), TelemetryAsync(system)
         out["cruise_before"] = await param.get_param_float("AIRSPEED_CRUISE")
