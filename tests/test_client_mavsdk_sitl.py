@@ -3,7 +3,8 @@
 Issue 8, item 5. ``mpflight sitl`` (lockstep, MAVLink numbering: item 0 is the first item to
 fly) sends its telemetry to the port where MAVSDK listens (``udpin://``). MAVSDK discovers the
 vehicle, reads parameters, imports the shipped ``missions/default.plan`` with its own
-``mission_raw.import_qgroundcontrol_mission``, uploads it, downloads it and compares, arms,
+``mission_raw.import_qgroundcontrol_mission`` (and reads ``default.waypoints`` with its WPL
+importer, compared, not flown), uploads the .plan's items, downloads it and compares, arms,
 starts the mission, follows ``mission_raw`` progress to the end (the mission's last item is
 RTL: complete over home), switches to RTL with ``action.return_to_launch`` and sees the vehicle
 circle over home. Then the companion's MCAP log says what MAVSDK sent.
@@ -23,9 +24,9 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.flight.mission_files import load_mission
-from tests.clients_sitl import (PLAN, RTL_WATCH_S, check_flight_commands, check_over_home,
-                                check_upload, describe, describe_acks, gcs_sent, mavsdk_system,
-                                sitl_process, vehicle_sent)
+from tests.clients_sitl import (PLAN, RTL_WATCH_S, WAYPOINTS, check_flight_commands,
+                                check_over_home, check_upload, describe, describe_acks, gcs_sent,
+                                mavsdk_system, sitl_process, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guard of the whole MAVSDK session (the flight is about 210 s simulated)
@@ -67,6 +68,8 @@ async def _session(gcs_port: int) -> dict:
             imported = await raw.import_qgroundcontrol_mission(str(PLAN))
             items = list(imported.mission_items)
             out["imported"] = items
+            out["imported_wpl"] = list(
+                (await raw.import_mission_planner_mission(str(WAYPOINTS))).mission_items)
             await raw.upload_mission(items)
             out["downloaded"] = list(await raw.download_mission())
             out["home"] = await telemetry.home()
@@ -102,6 +105,13 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
     for ours, theirs in zip(mission.items, imported):
         assert theirs.command == ours.command and theirs.frame == ours.frame
         assert abs(theirs.x - round(ours.x * 1e7)) <= 1 and abs(theirs.y - round(ours.y * 1e7)) <= 1
+    # its WPL importer reads default.waypoints as the same items after the file's home row 0,
+    # which it keeps for a vehicle that is not ArduPilot: uploaded without --home-item, that
+    # row would be flown as a first waypoint at home's AMSL altitude (docs/gcs.md)
+    wpl = [(i.command, i.frame, i.x, i.y, i.z) for i in out["imported_wpl"]]
+    assert wpl[0] == (16, 0, round(mission.home_lat * 1e7), round(mission.home_lon * 1e7),
+                      mission.home_alt)
+    assert wpl[1:] == [(i.command, i.frame, i.x, i.y, i.z) for i in imported]
     # the download gives back what was uploaded (seq, command, frame, position, params)
     assert [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in downloaded] == \
         [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in imported]
