@@ -113,12 +113,15 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
                       mission.home_alt)
     assert wpl[1:] == [(i.command, i.frame, i.x, i.y, i.z) for i in imported]
     # the download gives back what was uploaded (seq, command, frame, position, params)
-    assert [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in downloaded] == \
-        [(i.seq, i.command, i.frame, i.x, i.y, i.z) for i in imported]
+    def fields(i):
+        return (i.seq, i.command, i.frame, i.x, i.y, i.z, i.param1, i.param2, i.param3, i.param4,
+                i.autocontinue)
+    assert [fields(i) for i in downloaded] == [fields(i) for i in imported]
     assert abs(out["home"].latitude_deg - mission.home_lat) < 1e-6
     # progress to the end: every item became current, the last one (RTL) included
     currents = [c for c, total in out["progress"] if total == 7]
     assert set(range(7)) <= set(currents), out["progress"]
+    assert out["progress"][-1] == (7, 7) and out["finished"], out["progress"]
     # after RTL the vehicle circles over home
     rtl = out["rtl_positions"]
     check_over_home((mission.home_lat, mission.home_lon),
