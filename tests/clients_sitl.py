@@ -2,6 +2,7 @@
 
 - :func:`sitl_process`: ``mpflight sitl`` as a subprocess (what a user types), telemetry sent to
   a given loopback port where the client listens; stopped (SIGTERM, then SIGKILL) on every exit.
+  :func:`spawn` starts such a child (also MAVProxy).
 - :func:`gcs_sent` / :func:`describe`: what the client actually sent to the vehicle, read back
   from the companion's MCAP log (``/mavlink/in/raw`` frames from the ``gcs`` peer, decoded), as
   labels such as ``COMMAND_LONG(MAV_CMD_COMPONENT_ARM_DISARM 1)``.
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any, AsyncIterator, Iterator
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from mpflight.pair import READY_TIMEOUT_S, Child, _die_with_parent
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "missions" / "default.plan"
@@ -44,29 +46,34 @@ class Sitl:
     """A started ``mpflight sitl``: the port a GCS sends to, its MCAP log, the process."""
     gcs_port: int
     log: Path
-    proc: subprocess.Popen
+    child: Child
 
 
 @contextlib.contextmanager
 def sitl_process(tmp_path: Path, client_port: int, *extra: str) -> Iterator[Sitl]:
     """``mpflight sitl --gcs-target 127.0.0.1:<client_port> --log <tmp>/sitl.mcap EXTRA...``
     (lockstep, the default mission's home as the start). Waits for its ``SITL gcs=`` line."""
-    from mpflight.pair import READY_TIMEOUT_S, _die_with_parent
-
     log = tmp_path / "sitl.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mpflight", "sitl", "--mission", str(WAYPOINTS),
-         "--gcs-target", f"127.0.0.1:{client_port}", "--log", str(log),
-         "--duration", str(SITL_WALL_LIMIT_S), *extra],
-        cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, preexec_fn=_die_with_parent)
+    child = spawn("mpflight sitl", [
+        sys.executable, "-m", "mpflight", "sitl", "--mission", str(WAYPOINTS),
+        "--gcs-target", f"127.0.0.1:{client_port}", "--log", str(log),
+        "--duration", str(SITL_WALL_LIMIT_S), *extra])
     try:
-        line = _first_line(proc, READY_TIMEOUT_S)
+        line = _first_line(child, READY_TIMEOUT_S)
         assert line.startswith("SITL gcs="), f"mpflight sitl did not start: {line!r}"
         fields = dict(kv.split("=", 1) for kv in line.split()[1:])
-        yield Sitl(int(fields["gcs"]), log, proc)
+        yield Sitl(int(fields["gcs"]), log, child)
     finally:
-        stop_process(proc, grace_s=20.0)
+        child.stop(grace_s=20.0)
+
+
+def spawn(name: str, argv: list[str], stdin: int = subprocess.DEVNULL) -> Child:
+    """Start ``argv`` in the repository root, stdout piped for the caller, stderr collected
+    (:class:`mpflight.pair.Child`: ``stop`` is SIGTERM, then SIGKILL); it gets SIGTERM if this
+    process dies."""
+    proc = subprocess.Popen(argv, cwd=ROOT, stdin=stdin, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
+    return Child(name, proc)
 
 
 @contextlib.asynccontextmanager
@@ -83,28 +90,16 @@ async def mavsdk_system(gcs_port: int, timeout_s: float) -> AsyncIterator[Any]:
         yield system
 
 
-def _first_line(proc: subprocess.Popen, timeout_s: float) -> str:
+def _first_line(child: Child, timeout_s: float) -> str:
     import selectors
     with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
+        sel.register(child.proc.stdout, selectors.EVENT_READ)
         if not sel.select(timeout_s):
             return f"(no output within {timeout_s:g} s)"
-    line = proc.stdout.readline()
+    line = child.proc.stdout.readline()
     if not line:
-        return f"(exited {proc.wait()}: {proc.stderr.read()[-2000:]})"
+        return f"(exited {child.proc.wait()}: {''.join(child.stderr[-20:])})"
     return line
-
-
-def stop_process(proc: subprocess.Popen, grace_s: float = 10.0) -> int:
-    """SIGTERM, wait ``grace_s`` (wall), then SIGKILL; returns the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
 
 
 def _decode_frames(log: Path, direction: str) -> Iterator[tuple[int, Any]]:

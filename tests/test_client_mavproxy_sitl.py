@@ -25,9 +25,9 @@ from pathlib import Path
 
 from companion.flight.mission_files import load_mission
 from companion.link.vehicle import Mode
-from tests.clients_sitl import (ROOT, RTL_WATCH_S, WAYPOINTS, check_flight_commands,
+from tests.clients_sitl import (RTL_WATCH_S, WAYPOINTS, check_flight_commands,
                                 check_over_home, check_upload, describe, describe_acks, gcs_sent,
-                                sitl_process, stop_process, vehicle_sent)
+                                sitl_process, spawn, vehicle_sent)
 from tests.gcs_fake import free_udp_port
 
 #: wall-clock guards: a console reply, and the whole flight (about 210 s simulated)
@@ -42,11 +42,9 @@ GPI_LINE = re.compile(r"GLOBAL_POSITION_INT \{time_boot_ms : (\d+), lat : (-?\d+
 class Console:
     """MAVProxy as a subprocess: commands typed on its stdin, its stdout collected by a thread."""
 
-    def __init__(self, argv: list[str], cwd: Path) -> None:
-        from mpflight.pair import _die_with_parent
-        self.proc = subprocess.Popen(argv, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True,
-                                     preexec_fn=_die_with_parent)
+    def __init__(self, argv: list[str]) -> None:
+        self.child = spawn("MAVProxy", argv, stdin=subprocess.PIPE)
+        self.proc = self.child.proc
         self.lines: list[str] = []
         self.typed: list[str] = []
         self._cond = threading.Condition()
@@ -94,14 +92,14 @@ class Console:
             self.proc.stdin.close()
         except OSError:
             pass
-        stop_process(self.proc, grace_s=5.0)
+        self.child.stop(grace_s=5.0)
 
 
 def _mavproxy(port: int, state_dir: Path) -> Console:
     """``mavproxy.py --master=udpin:127.0.0.1:<port>`` with its default modules, no map/console
     window; its logs under ``state_dir``."""
     return Console([sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
-                    f"--state-basedir={state_dir}"], cwd=ROOT)
+                    f"--state-basedir={state_dir}"])
 
 
 def _wpl_rows(path: Path) -> list[tuple[int, int, float, float, float]]:
