@@ -67,11 +67,12 @@ def sitl_process(tmp_path: Path, client_port: int, *extra: str) -> Iterator[Sitl
         child.stop(grace_s=20.0)
 
 
-def spawn(name: str, argv: list[str], stdin: int = subprocess.DEVNULL) -> Child:
-    """Start ``argv`` in the repository root, stdout piped for the caller, stderr collected
-    (:class:`mpflight.pair.Child`: ``stop`` is SIGTERM, then SIGKILL); it gets SIGTERM if this
-    process dies."""
-    proc = subprocess.Popen(argv, cwd=ROOT, stdin=stdin, stdout=subprocess.PIPE,
+def spawn(name: str, argv: list[str], stdin: int = subprocess.DEVNULL,
+          cwd: Path = ROOT) -> Child:
+    """Start ``argv`` in ``cwd`` (default the repository root), stdout piped for the caller,
+    stderr collected (:class:`mpflight.pair.Child`: ``stop`` is SIGTERM, then SIGKILL); it gets
+    SIGTERM if this process dies."""
+    proc = subprocess.Popen(argv, cwd=cwd, stdin=stdin, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
     return Child(name, proc)
 

@@ -42,8 +42,8 @@ GPI_LINE = re.compile(r"GLOBAL_POSITION_INT \{time_boot_ms : (\d+), lat : (-?\d+
 class Console:
     """MAVProxy as a subprocess: commands typed on its stdin, its stdout collected by a thread."""
 
-    def __init__(self, argv: list[str]) -> None:
-        self.child = spawn("MAVProxy", argv, stdin=subprocess.PIPE)
+    def __init__(self, argv: list[str], cwd: Path) -> None:
+        self.child = spawn("MAVProxy", argv, stdin=subprocess.PIPE, cwd=cwd)
         self.proc = self.child.proc
         self.lines: list[str] = []
         self.typed: list[str] = []
@@ -97,9 +97,10 @@ class Console:
 
 def _mavproxy(port: int, state_dir: Path) -> Console:
     """``mavproxy.py --master=udpin:127.0.0.1:<port>`` with its default modules, no map/console
-    window; its logs under ``state_dir``."""
+    window, run in ``state_dir`` (it writes ``mav.tlog`` there)."""
+    state_dir.mkdir(parents=True, exist_ok=True)
     return Console([sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
-                    f"--state-basedir={state_dir}"])
+                    f"--state-basedir={state_dir}"], cwd=state_dir)
 
 
 def _wpl_rows(path: Path) -> list[tuple[int, int, float, float, float]]:
