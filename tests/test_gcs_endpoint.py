@@ -121,3 +121,30 @@ def test_parser_state_per_sender_is_bounded():
     for port in range(ep_mod.MAX_PARSERS + 5):
         assert len(p.parse(frame, ("127.0.0.1", 10000 + port))) == 1
     assert p.counters["parsers_dropped"] == 5
+
+
+def test_plain_datagrams_decode_as_pymavlink_parses_them_and_bad_ones_fall_back():
+    """Datagrams of whole unsigned MAVLink 2 frames take the frame-by-frame fast path; the
+    result must equal pymavlink's byte parser's, and a bad frame anywhere must be classified
+    by that parser exactly as before (the good frames around it kept)."""
+    from companion.link.endpoint import split_plain_v2
+
+    mav = make_mav(1, 200)
+    frames = [pack(mav, mav.heartbeat_encode(6, 8, 0, 0, 0)),
+              pack(mav, mav.hil_sensor_encode(123456, 0.1, -0.2, -9.8, 0.01, 0.02, 0.03,
+                                              0.2, 0.0, 0.4, 1013.0, 0.5, 420.0, 15.0, 0x1FFF)),
+              pack(mav, mav.statustext_encode(6, b"hi"))]
+    data = b"".join(frames)
+    assert split_plain_v2(data) == frames
+    assert split_plain_v2(data[:-1]) is None and split_plain_v2(b"\x00" + data) is None
+    reference = make_mav(0, 0).parse_buffer(data)
+    got = Parser().parse(data)
+    assert [r.raw for r in got] == frames
+    assert [r.msg.to_dict() for r in got] == [m.to_dict() for m in reference]
+    assert [r.msg.get_header().__dict__ for r in got] == [m.get_header().__dict__ for m in reference]
+    bad = bytearray(frames[1])
+    bad[14] ^= 0x55
+    p = Parser()
+    got = p.parse(frames[0] + bytes(bad) + frames[2])
+    assert [r.raw for r in got] == [frames[0], frames[2]]
+    assert p.counters["crc_errors"] == 1 and p.counters["messages"] == 2
