@@ -337,6 +337,7 @@ class FlightLog:
         self._raw_channels: dict[tuple[str, str], int] = {}
         self._mav_types: dict[str, _MavlinkType] = {}
         self._mav_channels: dict[tuple[str, str, str], int] = {}
+        self._mav_routes: dict[tuple[str, str, str], tuple[int, int | None, _MavlinkType | None]] = {}
         self._topic_channels: dict[str, int] = {}
         self._sequence = 0
         self._last_time_ns = 0
@@ -426,12 +427,37 @@ class FlightLog:
             peer: ``"bridge"`` or ``"gcs"``.
         """
         time_ns = int(time_ns)
-        self._add(self._raw_channel(direction, peer), time_ns, bytes(raw))
         name = getattr(msg, "msgname", "")   # "" for pymavlink's BAD_DATA and UNKNOWN_<id>
-        if name and name != "BAD_DATA" and not name.startswith("UNKNOWN_"):
-            channel, mtype = self._mavlink_channel(direction, peer, msg)
-            self._add(channel, time_ns, encode_json(mtype.payload(msg, _frame_header(raw, msg))))
+        route = self._mav_routes.get((direction, peer, name))
+        if route is None:
+            route = self._mavlink_route(direction, peer, msg, name)
+        raw_channel, channel, mtype = route
+        if type(raw) is not bytes:
+            raw = bytes(raw)
+        add, seq = self._writer.add_message, self._sequence
+        add(raw_channel, time_ns, raw, time_ns, seq & 0xFFFFFFFF)
+        if channel is not None:
+            seq += 1
+            add(channel, time_ns, encode_json(mtype.payload(msg, _frame_header(raw, msg))),
+                time_ns, seq & 0xFFFFFFFF)
+        self._sequence = seq + 1
+        self._last_time_ns = time_ns
         self._after_write()
+
+    def _mavlink_route(self, direction: str, peer: str, msg: Any,
+                       name: str) -> tuple[int, int | None, _MavlinkType | None]:
+        """(raw channel, decoded channel, field cache) of a message name on one link, registered
+        on first use; decoded channel None for frames logged raw only (those of no message,
+        BAD_DATA, UNKNOWN_<id>: the latter are not cached, their names being unbounded)."""
+        raw_channel = self._raw_channel(direction, peer)
+        if not name or name == "BAD_DATA" or name.startswith("UNKNOWN_"):
+            route: tuple[int, int | None, _MavlinkType | None] = (raw_channel, None, None)
+            if name.startswith("UNKNOWN_"):
+                return route
+        else:
+            route = (raw_channel, *self._mavlink_channel(direction, peer, msg))
+        self._mav_routes[(direction, peer, name)] = route
+        return route
 
     def topic(self, name: str, schema_name: str, payload: Mapping[str, Any], time_ns: int,
               *, schema: Mapping[str, Any] | None = None) -> None:
