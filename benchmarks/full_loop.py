@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -53,24 +54,38 @@ class Timed:
         return getattr(self._inner, name)
 
 
+def _loop(mission, log_path: str, controller_name: str, wrap: bool):
+    """(sc, fdm, encoder, link, core, parts) of a fresh bridge and core; with ``wrap`` the log,
+    controller, wind estimator and navigator are wrapped in :class:`Timed`."""
+    from companion.controllers import MpcController, PidController
+    from companion.logger import FlightLog
+    from companion.wind_source import make_wind_source
+    from tests.inprocess_loop import bridge_for, started_core
+
+    sc, fdm, encoder, link = bridge_for(mission)
+    log = FlightLog(log_path, metadata={"benchmark": "full_loop"})
+    controller = MpcController() if controller_name == "mpc" else PidController()
+    wind = make_wind_source("mhe")
+    if wrap:
+        log = Timed(log, ("mavlink", "topic", "truth", "location"))
+        controller = Timed(controller, ("step",))
+        wind = Timed(wind, ("on_frame", "estimate"))
+        wind.name = "mhe"
+    core = started_core(mission, controller, wind, log)
+    if wrap:
+        core.nav = Timed(core.nav, ("update",))
+    return sc, fdm, encoder, link, core, (log, controller, wind)
+
+
 def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -> dict[str, float]:
     from collections import Counter
 
-    from companion.controllers import MpcController, PidController
     from companion.flight.mission_files import load_mission
-    from companion.logger import FlightLog
-    from companion.wind_source import make_wind_source
-    from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
+    from tests.inprocess_loop import DEFAULT_MISSION, run_frames
 
     mission = load_mission(DEFAULT_MISSION)
-    sc, fdm, encoder, link = bridge_for(mission)
-    log = Timed(FlightLog(log_path, metadata={"benchmark": "full_loop"}),
-                ("mavlink", "topic", "truth", "location"))
-    controller = Timed(MpcController() if controller_name == "mpc" else PidController(), ("step",))
-    wind = Timed(make_wind_source("mhe"), ("on_frame", "estimate"))
-    wind.name = "mhe"
-    core = started_core(mission, controller, wind, log)
-    core.nav = Timed(core.nav, ("update",))
+    sc, fdm, encoder, link, core, (log, controller, wind) = _loop(mission, log_path,
+                                                                  controller_name, True)
     t: Counter[str] = Counter()
     frames = int(duration_s * sc.physics_rate_hz)
     wall0 = time.perf_counter()
@@ -79,10 +94,11 @@ def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -
     log._inner.close()
     companion_other = t["companion"] - log.total - controller.total - wind.total - core.nav.total
     parts = {
-        "physics (JSBSim step + state)": t["physics"],
+        "physics (JSBSim step + state + controls)": t["physics"],
         "bridge sensors + MAVLink encode": t["bridge"],
         "MAVLink (companion parse, protocols, telemetry; bridge parse)":
             companion_other + t["answer parse"],
+        "  of which bridge parse of the answers": t["answer parse"],
         "estimation (wind estimator, MHE)": wind.total,
         "control: navigator (planning, guidance)": core.nav.total,
         f"control: autopilot ({controller_name})": controller.total,
@@ -91,6 +107,75 @@ def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -
     parts["_wall"] = wall
     parts["_sim"] = frames / sc.physics_rate_hz
     return parts
+
+
+def uninstrumented(duration_s: float, log_path: str, controller_name: str = "mpc") -> dict[str, float]:
+    """The same loop without timing wrappers: total CPU and wall seconds, simulated seconds."""
+    from companion.flight.mission_files import load_mission
+    from tests.inprocess_loop import DEFAULT_MISSION, run_frames
+
+    mission = load_mission(DEFAULT_MISSION)
+    sc, fdm, encoder, link, core, (log, _, _) = _loop(mission, log_path, controller_name, False)
+    frames = int(duration_s * sc.physics_rate_hz)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    run_frames(core, fdm, encoder, link, frames)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    log.close()
+    return {"cpu": cpu, "wall": wall, "sim": frames / sc.physics_rate_hz}
+
+
+def _per_call_us(fn, n: int) -> float:
+    """CPU microseconds per call of ``fn()``, the best of three batches of ``n`` calls."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.process_time()
+        for _ in range(n):
+            fn()
+        best = min(best, time.process_time() - t0)
+    return 1e6 * best / n
+
+
+def library_floor(log_path: str, sim_s: float) -> list[tuple[str, float, float]]:
+    """(what, count per simulated second, CPU us per call) of the library calls the companion
+    cannot avoid: counts from the log's statistics, costs measured now."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from companion.link.wire import make_mav, pack
+
+    with open(log_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        count_on = lambda topic: sum(summary.statistics.channel_message_counts.get(c.id, 0)
+                                     for c in summary.channels.values() if c.topic == topic)
+        n_in, n_out = count_on("/mavlink/in/raw"), count_on("/mavlink/out/raw")
+        sizes = [len(m.data) for _, _, m in reader.iter_messages()]
+        n_mcap = summary.statistics.message_count
+    writer = Writer(io.BytesIO())
+    writer.start()
+    schema = writer.register_schema("s", "jsonschema", b"{}")
+    channels = [writer.register_channel(f"/c{k}", "json", schema) for k in range(len(summary.channels))]
+    payloads = [bytes(n) for n in sizes[:: max(1, len(sizes) // 2000)]]
+    state = {"k": 0}
+
+    def add() -> None:
+        k = state["k"] = state["k"] + 1
+        writer.add_message(channels[k % len(channels)], k, payloads[k % len(payloads)], k, k)
+
+    mav = make_mav()
+    sensor = pack(mav, mav.hil_sensor_encode(1, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4,
+                                             1013.0, 0.5, 420.0, 15.0, 0x1FFF))
+    decoder = make_mav(0, 0)
+    controls = [0.1, -0.2, 0.0, 0.6] + [0.0] * 12
+    return [
+        ("MCAP messages written (mcap Writer.add_message)", n_mcap / sim_s, _per_call_us(add, 20000)),
+        ("MAVLink frames decoded (pymavlink decode, HIL_SENSOR)", n_in / sim_s,
+         _per_call_us(lambda: decoder.decode(bytearray(sensor)), 5000)),
+        ("MAVLink frames packed (pymavlink encode + pack, HIL_ACTUATOR_CONTROLS)", n_out / sim_s,
+         _per_call_us(lambda: pack(mav, mav.hil_actuator_controls_encode(1, controls, 0, 1)), 5000)),
+    ]
 
 
 def fly_run(duration_hint: float) -> dict:
@@ -111,9 +196,12 @@ def main() -> int:
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        parts = in_process(args.duration, str(Path(tmp) / "bench.mcap"), args.controller)
+        log_path = str(Path(tmp) / "bench.mcap")
+        parts = in_process(args.duration, log_path, args.controller)
+        floor = library_floor(log_path, parts["_sim"])
+        plain = uninstrumented(args.duration, str(Path(tmp) / "plain.mcap"), args.controller)
     sim, wall = parts.pop("_sim"), parts.pop("_wall")
-    total = sum(parts.values())
+    total = sum(v for k, v in parts.items() if not k.startswith(" "))
     print(f"full loop benchmark: {sim:.0f} s simulated, default mission, {args.controller} autopilot, MHE wind, "
           f"{os.cpu_count()} CPUs, load average {load0:.2f} before / {os.getloadavg()[0]:.2f} after")
     print(f"{'part':64} {'CPU ms / sim s':>15} {'share':>7}")
@@ -121,7 +209,20 @@ def main() -> int:
         print(f"{name:64} {1000 * cpu / sim:15.2f} {100 * cpu / total:6.1f}%")
     print(f"{'total':64} {1000 * total / sim:15.2f} {100.0:6.1f}%")
     print(f"in-process real-time factor: {sim / total:.1f}x per CPU second, {sim / wall:.1f}x wall "
-          f"(one process, no UDP); goal >= 100x")
+          f"(one process, no UDP, timed parts); without the timing wrappers "
+          f"{plain['sim'] / plain['cpu']:.1f}x per CPU second, {plain['sim'] / plain['wall']:.1f}x wall; "
+          f"goal >= 100x")
+    companion = sum(v for k, v in parts.items()
+                    if k.startswith(("MAVLink", "logging"))) - parts["  of which bridge parse of the answers"]
+    print(f"\nlibrary floor of the companion's MAVLink + logging share "
+          f"({1000 * companion / sim:.2f} CPU ms / sim s in this run):")
+    print(f"{'library call':72} {'per sim s':>9} {'us/call':>8} {'ms/sim s':>9}")
+    floor_ms = 0.0
+    for name, rate, us in floor:
+        floor_ms += rate * us / 1000
+        print(f"{name:72} {rate:9.0f} {us:8.2f} {rate * us / 1000:9.2f}")
+    print(f"{'floor':72} {'':9} {'':8} {floor_ms:9.2f}  "
+          f"({100 * floor_ms / (1000 * companion / sim):.0f}% of that share)")
     if args.fly:
         s = fly_run(args.duration)
         print(f"mpflight fly (2 processes, lockstep UDP): {s['sim_seconds']:.0f} s simulated in "

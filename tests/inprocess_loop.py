@@ -66,15 +66,15 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
         for received in to_core.parse(link.datagram):
             answers += core.handle(received.raw, received.msg, "bridge")
         c3 = time.process_time()
-        for peer, frame in answers:
-            if peer == "bridge":
-                for r in from_core.parse(frame):
-                    fdm.set_controls(list(r.msg.controls[:4]))
-        sent += answers
+        controls = [list(r.msg.controls[:4]) for peer, frame in answers if peer == "bridge"
+                    for r in from_core.parse(frame)]
         c4 = time.process_time()
+        for c in controls:
+            fdm.set_controls(c)
+        sent += answers
         fdm.step()
         c5 = time.process_time()
-        tick("physics", (c1 - c0) + (c5 - c4))
+        tick("physics", (c1 - c0) + (c5 - c4))   # JSBSim: state read, controls set, step
         tick("bridge", c2 - c1)
         tick("companion", c3 - c2)
         tick("answer parse", c4 - c3)
