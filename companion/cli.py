@@ -105,7 +105,8 @@ def build(args: argparse.Namespace):
     log = None
     if not args.no_log:
         path = Path(args.log) if args.log else default_log_path(args.mission)
-        log = FlightLog(str(path), metadata=_metadata(args))
+        # defer: run_loop drains it after sending each answer (companion.process)
+        log = FlightLog(str(path), metadata=_metadata(args), defer=True)
         if mission_bytes is not None:
             media = "application/json" if mission_bytes.lstrip()[:1] == b"{" else "text/plain"
             log.attach(Path(args.mission).name, mission_bytes, media)

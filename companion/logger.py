@@ -123,6 +123,8 @@ LOCATION_FIX_SCHEMA: dict[str, Any] = {
 }
 LOCATION_FIX = "foxglove.LocationFix"
 _ZERO_COVARIANCE = [0.0] * 9
+#: writes a deferred log queues at most before it drains by itself
+MAX_PENDING = 4096
 
 
 # --------------------------------------------------------------------------------------- JSON
@@ -313,6 +315,12 @@ class FlightLog:
             to the file (None: only on :meth:`flush`, size and :meth:`close`).
         on_flush: called after every flush with the number of messages then in the file.
         clock: the wall clock used for ``flush_interval_s`` (seconds; for tests).
+        defer: queue the writes (the MAVLink messages' JSON encoding and every MCAP write) until
+            :meth:`drain`, so a caller can answer first and log after: the companion process
+            sends its answer to the bridge, then drains while the bridge steps its physics.
+            Sequence numbers, times, order and errors in the arguments are fixed at the call;
+            at most ``MAX_PENDING`` writes wait (more drain at once), and :meth:`flush`,
+            :meth:`metadata`, :meth:`attach` and :meth:`close` drain first.
     """
 
     def __init__(
@@ -325,6 +333,7 @@ class FlightLog:
         flush_interval_s: float | None = 1.0,
         on_flush: Callable[[int], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        defer: bool = False,
     ):
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {compression!r}")
@@ -347,6 +356,8 @@ class FlightLog:
         self._clock = clock
         self._last_flush = clock()
         self._closed = False
+        self._defer = defer
+        self._pending: list[tuple[Callable[..., None], tuple]] = []
         self.metadata(RUN_METADATA, metadata)
         self.metadata(VERSIONS_METADATA, software_versions())
         self._file.flush()   # header and metadata survive even a kill before the first chunk
@@ -408,9 +419,32 @@ class FlightLog:
 
     # -- writing
     def _add(self, channel: int, time_ns: int, data: bytes) -> None:
-        self._writer.add_message(channel, time_ns, data, time_ns, self._sequence & 0xFFFFFFFF)
-        self._sequence += 1
+        seq = self._sequence
+        self._sequence = seq + 1
         self._last_time_ns = time_ns
+        if self._defer:
+            self._queue(self._write, (channel, time_ns, data, seq))
+        else:
+            self._write(channel, time_ns, data, seq)
+
+    def _write(self, channel: int, time_ns: int, data: bytes, seq: int) -> None:
+        self._writer.add_message(channel, time_ns, data, time_ns, seq & 0xFFFFFFFF)
+
+    def _queue(self, write: Callable[..., None], args: tuple) -> None:
+        self._pending.append((write, args))
+        if len(self._pending) >= MAX_PENDING:
+            self.drain()
+
+    def drain(self) -> None:
+        """Carry out the queued writes (``defer``), in call order; then flush if due."""
+        if self._pending:
+            self._write_pending()
+            self._after_write()
+
+    def _write_pending(self) -> None:
+        pending, self._pending = self._pending, []
+        for write, args in pending:
+            write(*args)
 
     def _after_write(self) -> None:
         if self._flush_interval is not None and self._clock() - self._last_flush >= self._flush_interval:
@@ -431,18 +465,26 @@ class FlightLog:
         route = self._mav_routes.get((direction, peer, name))
         if route is None:
             route = self._mavlink_route(direction, peer, msg, name)
-        raw_channel, channel, mtype = route
         if type(raw) is not bytes:
             raw = bytes(raw)
-        add, seq = self._writer.add_message, self._sequence
+        seq = self._sequence
+        self._sequence = seq + (1 if route[1] is None else 2)
+        self._last_time_ns = time_ns
+        if self._defer:
+            self._queue(self._write_mavlink, (route, raw, msg, time_ns, seq))
+            return
+        self._write_mavlink(route, raw, msg, time_ns, seq)
+        self._after_write()
+
+    def _write_mavlink(self, route: tuple[int, int | None, _MavlinkType | None], raw: bytes,
+                       msg: Any, time_ns: int, seq: int) -> None:
+        """The raw frame with sequence number ``seq``, its decoded JSON (if any) with ``seq + 1``."""
+        raw_channel, channel, mtype = route
+        add = self._writer.add_message
         add(raw_channel, time_ns, raw, time_ns, seq & 0xFFFFFFFF)
         if channel is not None:
-            seq += 1
             add(channel, time_ns, encode_json(mtype.payload(msg, _frame_header(raw, msg))),
-                time_ns, seq & 0xFFFFFFFF)
-        self._sequence = seq + 1
-        self._last_time_ns = time_ns
-        self._after_write()
+                time_ns, (seq + 1) & 0xFFFFFFFF)
 
     def _mavlink_route(self, direction: str, peer: str, msg: Any,
                        name: str) -> tuple[int, int | None, _MavlinkType | None]:
@@ -480,7 +522,8 @@ class FlightLog:
         except TypeError as exc:
             raise TypeError(f"topic {name}: {exc}") from None
         self._add(channel, int(time_ns), data)
-        self._after_write()
+        if not self._defer:
+            self._after_write()
 
     def truth(self, name: str, payload: Mapping[str, Any], time_ns: int, *,
               schema_name: str | None = None, schema: Mapping[str, Any] | None = None) -> None:
@@ -520,6 +563,7 @@ class FlightLog:
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """Write a metadata record (values that are not strings are stored as compact JSON)."""
+        self.drain()
         self._writer.add_metadata(name, _stringify(data, f"metadata {name!r}"))
 
     def attach(self, name: str, data: bytes | str, media_type: str, time_ns: int | None = None) -> None:
@@ -527,11 +571,13 @@ class FlightLog:
         if isinstance(data, str):
             data = data.encode()
         stamp = self._last_time_ns if time_ns is None else int(time_ns)
+        self.drain()
         self._writer.add_attachment(create_time=0, log_time=stamp, name=name,
                                     media_type=media_type, data=bytes(data))
 
     def flush(self) -> None:
         """Close the open chunk and push everything to the OS (survives SIGKILL, not power loss)."""
+        self._write_pending()
         self._writer.flush()
         self._flushed = self._sequence
         self._last_flush = self._clock()
@@ -543,6 +589,7 @@ class FlightLog:
         if self._closed:
             return
         self._closed = True
+        self.drain()
         self._writer.finish()
         self._file.close()
         self._flushed = self._sequence

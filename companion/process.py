@@ -7,9 +7,11 @@
   a GCS has spoken from.
 
 Every inbound frame goes through ``Core.handle`` in arrival order; what it returns is sent at
-once. The core logs everything (``companion.logger.FlightLog``); this loop only flushes the log
-when idle for a second (the logger flushes itself on writes after a second of wall time), and
-closes it on SIGTERM/SIGINT or when ``--duration`` of simulation time has passed.
+once. The core logs everything (``companion.logger.FlightLog``). A log opened with ``defer``
+queues its writes during ``handle``; this loop carries them out (``log.drain()``) right after
+the answers are sent, so in lockstep the bridge steps its physics while the companion logs.
+The loop flushes the log when idle for a second (the logger flushes itself on writes after a
+second of wall time), and closes it on SIGTERM/SIGINT or when ``--duration`` of simulation time has passed.
 
 On start it prints ``READY bridge=<port> gcs=<port> log=<path>`` on stdout (flushed), for the
 programs that start it (``mpflight fly``/``sitl``, tests).
@@ -39,6 +41,7 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
     """Serve both endpoints until ``stop`` is non-empty or ``duration_s`` of sim time passed."""
     stop = stop if stop is not None else []
     endpoints = {"bridge": bridge_ep, "gcs": gcs_ep}
+    drain = getattr(log, "drain", None)
     inbound = outbound = 0
     wall0 = time.perf_counter()
     last_write = time.monotonic()
@@ -59,6 +62,8 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
                 for to, frame in core.handle(received.raw, received.msg, peer):
                     endpoints[to].send(frame)
                     outbound += 1
+                if drain is not None:
+                    drain()   # a deferred log writes now, while the bridge steps
         last_write = time.monotonic()
         if duration_s is not None and core.now_us >= duration_s * 1e6:
             break

@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.records import Message
 
-from companion.logger import LOCATION_FIX, FlightLog, encode_json, infer_json_schema
+from companion.logger import (LOCATION_FIX, MAX_PENDING, FlightLog, encode_json,
+                              infer_json_schema)
 from tests.log_traffic import frames, mavlink
 
 N_FRAMES = 500   # 2 s of simulated lockstep traffic
@@ -200,6 +201,37 @@ def test_same_calls_give_the_same_message_sequence_whatever_the_flush_timing(tmp
 
     first, second = write(tmp_path / "a.mcap", 7), write(tmp_path / "b.mcap", 50)
     assert first == second and len(first) == 2 * len(logged)
+
+
+def test_deferred_writes_give_the_same_log_and_wait_only_until_drained(tmp_path):
+    """defer=True only moves the writes in time: the messages read back are the same (topic,
+    time, sequence, bytes) as written at once; nothing reaches the file before a drain."""
+    logged = list(frames(200, seed=5))
+
+    def write(path: Path, defer: bool) -> list:
+        with FlightLog(str(path), metadata={"seed": 5}, defer=defer) as log:
+            for i, f in enumerate(logged):
+                log.mavlink(f.direction, f.raw, f.msg, f.time_ns, f.peer)
+                if f.direction == "out":
+                    log.topic("/estimator/wind", "mpflight.WindEstimate",
+                              {"wind_ned_mps": [1.0, float(i), 0.0]}, f.time_ns)
+                    log.location("/location", 47.39, 8.54, 500.0 + i, f.time_ns)
+                if defer and i == 50:
+                    assert log.message_count > 100 and log._pending
+                    log.drain()
+                    assert not log._pending
+                    log.flush()
+                    assert log.flushed_count == log.message_count
+        return [(c.topic, m.log_time, m.sequence, m.data) for _, c, m in _read_all(path)[1]]
+
+    direct, deferred = write(tmp_path / "a.mcap", False), write(tmp_path / "b.mcap", True)
+    assert deferred == direct and len(direct) > 2 * len(logged)
+    # the queue is bounded: a caller that never drains still has its log written
+    with FlightLog(str(tmp_path / "c.mcap"), metadata={}, defer=True) as log:
+        for i in range(3 * MAX_PENDING):
+            log.topic("/mission/state", "mpflight.MissionState", {"current": i}, i)
+        assert len(log._pending) < MAX_PENDING
+    assert len(_read_all(tmp_path / "c.mcap")[1]) == 3 * MAX_PENDING
 
 
 def test_bad_calls_are_clear_errors(tmp_path):
