@@ -1,7 +1,9 @@
 """Full-loop speed: the real-time factor with logging on, and where the time goes.
 
-Run: ``PYTHONPATH=. python benchmarks/full_loop.py [--duration 60] [--fly]``. Prints two tables,
-every number measured in this run on this machine (the header reports its load).
+Run: ``PYTHONPATH=. python benchmarks/full_loop.py [--duration 60] [--repeat 3] [--fly]``. Prints
+two tables, every number measured in this run on this machine (the header reports its load);
+each run is repeated, interleaved, and the pass with the least total CPU time is shown (the load
+of a shared machine only ever adds time).
 
 1. In one process, the bridge's frame loop and the companion's ``Core`` are run back to back on
    the default mission (datagrams handed over in memory instead of UDP), timing each part with
@@ -54,16 +56,17 @@ class Timed:
         return getattr(self._inner, name)
 
 
-def _loop(mission, log_path: str, controller_name: str, wrap: bool):
+def _loop(mission, log_path: str, controller_name: str, wrap: bool, defer: bool = False):
     """(sc, fdm, encoder, link, core, parts) of a fresh bridge and core; with ``wrap`` the log,
-    controller, wind estimator and navigator are wrapped in :class:`Timed`."""
+    controller, wind estimator and navigator are wrapped in :class:`Timed`; ``defer``: the log
+    queues its writes until drained (as the companion process opens it)."""
     from companion.controllers import MpcController, PidController
     from companion.logger import FlightLog
     from companion.wind_source import make_wind_source
     from tests.inprocess_loop import bridge_for, started_core
 
     sc, fdm, encoder, link = bridge_for(mission)
-    log = FlightLog(log_path, metadata={"benchmark": "full_loop"})
+    log = FlightLog(log_path, metadata={"benchmark": "full_loop"}, defer=defer)
     controller = MpcController() if controller_name == "mpc" else PidController()
     wind = make_wind_source("mhe")
     if wrap:
@@ -110,18 +113,28 @@ def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -
 
 
 def uninstrumented(duration_s: float, log_path: str, controller_name: str = "mpc") -> dict[str, float]:
-    """The same loop without timing wrappers: total CPU and wall seconds, simulated seconds."""
+    """The same loop without timing wrappers, its log deferred and drained after each answer as
+    in the companion process: total CPU, CPU of the drains (the log writes done after the
+    answer), wall and simulated seconds."""
     from companion.flight.mission_files import load_mission
     from tests.inprocess_loop import DEFAULT_MISSION, run_frames
 
     mission = load_mission(DEFAULT_MISSION)
-    sc, fdm, encoder, link, core, (log, _, _) = _loop(mission, log_path, controller_name, False)
+    sc, fdm, encoder, link, core, (log, _, _) = _loop(mission, log_path, controller_name, False,
+                                                      defer=True)
+    drained = [0.0]
+
+    def drain() -> None:
+        t0 = time.process_time()
+        log.drain()
+        drained[0] += time.process_time() - t0
+
     frames = int(duration_s * sc.physics_rate_hz)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    run_frames(core, fdm, encoder, link, frames)
+    run_frames(core, fdm, encoder, link, frames, after_answer=drain)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     log.close()
-    return {"cpu": cpu, "wall": wall, "sim": frames / sc.physics_rate_hz}
+    return {"cpu": cpu, "drain": drained[0], "wall": wall, "sim": frames / sc.physics_rate_hz}
 
 
 def _per_call_us(fn, n: int) -> float:
@@ -193,17 +206,26 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (in-process)")
     ap.add_argument("--fly", action="store_true", help="also time mpflight fly on the default mission")
     ap.add_argument("--controller", choices=("mpc", "pid"), default="mpc")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="passes of each run, interleaved; the pass with the least CPU is shown "
+                         "(the machine's load only ever adds time; default %(default)s)")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
+    runs, plains = [], []
     with tempfile.TemporaryDirectory() as tmp:
         log_path = str(Path(tmp) / "bench.mcap")
-        parts = in_process(args.duration, log_path, args.controller)
-        floor = library_floor(log_path, parts["_sim"])
-        plain = uninstrumented(args.duration, str(Path(tmp) / "plain.mcap"), args.controller)
+        for _ in range(max(1, args.repeat)):
+            runs.append(in_process(args.duration, log_path, args.controller))
+            plains.append(uninstrumented(args.duration, str(Path(tmp) / "plain.mcap"),
+                                         args.controller))
+        floor = library_floor(log_path, runs[0]["_sim"])
+    parts = min(runs, key=lambda r: sum(v for k, v in r.items() if not k.startswith((" ", "_"))))
+    plain = min(plains, key=lambda r: r["cpu"])
     sim, wall = parts.pop("_sim"), parts.pop("_wall")
     total = sum(v for k, v in parts.items() if not k.startswith(" "))
     print(f"full loop benchmark: {sim:.0f} s simulated, default mission, {args.controller} autopilot, MHE wind, "
-          f"{os.cpu_count()} CPUs, load average {load0:.2f} before / {os.getloadavg()[0]:.2f} after")
+          f"least-CPU pass of {len(runs)}, {os.cpu_count()} CPUs, load average {load0:.2f} before / "
+          f"{os.getloadavg()[0]:.2f} after")
     print(f"{'part':64} {'CPU ms / sim s':>15} {'share':>7}")
     for name, cpu in parts.items():
         print(f"{name:64} {1000 * cpu / sim:15.2f} {100 * cpu / total:6.1f}%")
@@ -212,6 +234,9 @@ def main() -> int:
           f"(one process, no UDP, timed parts); without the timing wrappers "
           f"{plain['sim'] / plain['cpu']:.1f}x per CPU second, {plain['sim'] / plain['wall']:.1f}x wall; "
           f"goal >= 100x")
+    print(f"deferred log writes (done after the answer, off the lockstep path when a core is free): "
+          f"{1000 * plain['drain'] / plain['sim']:.2f} CPU ms / sim s of "
+          f"{1000 * plain['cpu'] / plain['sim']:.2f}")
     companion = sum(v for k, v in parts.items()
                     if k.startswith(("MAVLink", "logging"))) - parts["  of which bridge parse of the answers"]
     print(f"\nlibrary floor of the companion's MAVLink + logging share "

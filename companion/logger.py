@@ -29,7 +29,7 @@ arrays are converted to Python numbers and lists; ``bytes`` in a char field beco
 """
 from __future__ import annotations
 
-import operator
+import keyword
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -282,23 +282,28 @@ def software_versions() -> dict[str, str]:
     return versions
 
 
-class _MavlinkType:
-    """What the log caches per MAVLink message name: the field getter and the schema id."""
+def _payload_builder(names: tuple[str, ...]) -> Callable[[Any, tuple[int, int, int]], dict[str, Any]]:
+    """``f(msg, header)`` -> the decoded-JSON dict of a message type with fields ``names`` and
+    the :data:`HEADER_FIELDS` from ``header``, compiled once per type into one dict display
+    (as ``dataclasses`` compiles its ``__init__``): half the cost of zipping the keys with an
+    attrgetter's values, on every MAVLink message logged. The names are pymavlink's field
+    names, checked to be identifiers."""
+    bad = [n for n in names if not n.isidentifier() or keyword.iskeyword(n) or n.startswith("_")]
+    if bad:
+        raise ValueError(f"not a MAVLink field name: {bad}")
+    items = [f"{name!r}: m.{name}" for name in names]
+    items += [f"{name!r}: h[{k}]" for k, name in enumerate(HEADER_FIELDS)]
+    return eval(f"lambda m, h: {{{', '.join(items)}}}", {})  # noqa: S307 - names checked above
 
-    __slots__ = ("keys", "getter", "single", "schema_id")
+
+class _MavlinkType:
+    """What the log caches per MAVLink message name: the payload builder and the schema id."""
+
+    __slots__ = ("payload", "schema_id")
 
     def __init__(self, msg_cls: type, schema_id: int):
-        names = tuple(msg_cls.fieldnames)
-        self.keys = names + HEADER_FIELDS
-        self.getter = operator.attrgetter(*names)
-        self.single = len(names) == 1
+        self.payload = _payload_builder(tuple(msg_cls.fieldnames))
         self.schema_id = schema_id
-
-    def payload(self, msg: Any, header: tuple[int, int, int]) -> dict[str, Any]:
-        values = self.getter(msg)
-        if self.single:
-            values = (values,)
-        return dict(zip(self.keys, values + header))
 
 
 # ---------------------------------------------------------------------------------- the log

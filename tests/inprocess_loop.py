@@ -46,9 +46,12 @@ def bridge_for(mission, seed: int = 1, wind_speed: float = 0.0, wind_from: float
 
 def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
                inject: Callable[[int], list] | None = None,
-               timer: Callable[[str, float], None] | None = None) -> list[tuple[str, bytes]]:
+               timer: Callable[[str, float], None] | None = None,
+               after_answer: Callable[[], None] | None = None) -> list[tuple[str, bytes]]:
     """Run ``frames`` frames; returns everything ``core`` sent. ``inject(k)`` may return extra
-    (raw, msg) bridge messages to hand to the core before frame k's datagram."""
+    (raw, msg) bridge messages to hand to the core before frame k's datagram;
+    ``after_answer()`` runs once the core has answered a frame's datagram (as the companion
+    process drains its deferred log after sending)."""
     from companion.link.endpoint import Parser
 
     tick = timer or (lambda name, s: None)
@@ -65,6 +68,8 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
             answers += core.handle(raw, msg, "bridge")
         for received in to_core.parse(link.datagram):
             answers += core.handle(received.raw, received.msg, "bridge")
+        if after_answer is not None:
+            after_answer()
         c3 = time.process_time()
         controls = [list(r.msg.controls[:4]) for peer, frame in answers if peer == "bridge"
                     for r in from_core.parse(frame)]
