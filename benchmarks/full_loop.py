@@ -8,12 +8,22 @@ of a shared machine only ever adds time).
 1. In one process, the bridge's frame loop and the companion's ``Core`` are run back to back on
    the default mission (datagrams handed over in memory instead of UDP), timing each part with
    ``time.process_time`` (CPU seconds per simulated second, and the share of the total):
-   physics (JSBSim step + state read), bridge sensors + MAVLink encoding, companion MAVLink
-   (parsing, protocol state machines, telemetry, answer encoding), estimation (the wind
-   estimator's per-frame work), control (navigator, guidance, autopilot), logging (FlightLog).
-   The in-process real-time factor is simulated time / total CPU time: what two processes on two
-   idle cores would approach, minus the UDP round trip.
-2. With ``--fly``: ``mpflight fly`` itself (two processes, lockstep over UDP), its wall real-time
+   physics (JSBSim step, state read, controls set), bridge sensors + MAVLink encoding, MAVLink
+   (companion parsing, protocol state machines, telemetry, answer encoding; and the bridge's
+   parse of the answers, shown on its own line), estimation (the wind estimator's per-frame
+   work), control (navigator, guidance, autopilot), logging (FlightLog). The in-process
+   real-time factor is simulated time / total CPU time: what two processes on two idle cores
+   would approach, minus the UDP round trip. The timing wrappers cost CPU themselves (about
+   2 us a wrapped call, half of it inside the timed window), so the same loop runs again without them and its real-time factor
+   is printed too; in that run the log is deferred and drained after each answer, as in the
+   companion process, and the CPU of those drains (log writes done while the bridge would be
+   stepping) is printed.
+2. The library floor: what the companion's MAVLink + logging share would still cost if all of
+   its own code were free: the MCAP messages written and MAVLink frames decoded and packed per
+   simulated second (from the log's statistics), times the per-call CPU cost of ``mcap``'s
+   ``Writer.add_message`` and pymavlink's ``decode`` and ``encode`` + ``pack`` measured in this
+   run (warm, in a tight loop: a lower bound of their cost inside the loop).
+3. With ``--fly``: ``mpflight fly`` itself (two processes, lockstep over UDP), its wall real-time
    factor from the summary.
 
 Goal (issue 6): >= 100x real time.
@@ -80,7 +90,11 @@ def _loop(mission, log_path: str, controller_name: str, wrap: bool, defer: bool 
     return sc, fdm, encoder, link, core, (log, controller, wind)
 
 
-def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -> dict[str, float]:
+def in_process(duration_s: float, log_path: str, controller_name: str = "mpc",
+               extra: dict[str, float] | None = None) -> dict[str, float]:
+    """CPU seconds per part (the parts add up to the total; ``_wall``, ``_sim`` besides);
+    ``extra`` (optional) receives ``bridge parse``, the part of "MAVLink" spent by the bridge
+    parsing the answers (``mpflight bench`` shows the same parts)."""
     from collections import Counter
 
     from companion.flight.mission_files import load_mission
@@ -97,16 +111,17 @@ def in_process(duration_s: float, log_path: str, controller_name: str = "mpc") -
     log._inner.close()
     companion_other = t["companion"] - log.total - controller.total - wind.total - core.nav.total
     parts = {
-        "physics (JSBSim step + state + controls)": t["physics"],
+        "physics (JSBSim step + state)": t["physics"],   # setting the controls included
         "bridge sensors + MAVLink encode": t["bridge"],
         "MAVLink (companion parse, protocols, telemetry; bridge parse)":
             companion_other + t["answer parse"],
-        "  of which bridge parse of the answers": t["answer parse"],
         "estimation (wind estimator, MHE)": wind.total,
         "control: navigator (planning, guidance)": core.nav.total,
         f"control: autopilot ({controller_name})": controller.total,
         "logging (FlightLog)": log.total,
     }
+    if extra is not None:
+        extra["bridge parse"] = t["answer parse"]
     parts["_wall"] = wall
     parts["_sim"] = frames / sc.physics_rate_hz
     return parts
@@ -211,24 +226,29 @@ def main() -> int:
                          "(the machine's load only ever adds time; default %(default)s)")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
-    runs, plains = [], []
+    runs, plains, extras = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         log_path = str(Path(tmp) / "bench.mcap")
         for _ in range(max(1, args.repeat)):
-            runs.append(in_process(args.duration, log_path, args.controller))
+            extras.append({})
+            runs.append(in_process(args.duration, log_path, args.controller, extras[-1]))
             plains.append(uninstrumented(args.duration, str(Path(tmp) / "plain.mcap"),
                                          args.controller))
         floor = library_floor(log_path, runs[0]["_sim"])
-    parts = min(runs, key=lambda r: sum(v for k, v in r.items() if not k.startswith((" ", "_"))))
+    best = min(range(len(runs)), key=lambda i: sum(v for k, v in runs[i].items() if k[0] != "_"))
+    parts, bridge_parse = runs[best], extras[best]["bridge parse"]
     plain = min(plains, key=lambda r: r["cpu"])
     sim, wall = parts.pop("_sim"), parts.pop("_wall")
-    total = sum(v for k, v in parts.items() if not k.startswith(" "))
+    total = sum(parts.values())
     print(f"full loop benchmark: {sim:.0f} s simulated, default mission, {args.controller} autopilot, MHE wind, "
           f"least-CPU pass of {len(runs)}, {os.cpu_count()} CPUs, load average {load0:.2f} before / "
           f"{os.getloadavg()[0]:.2f} after")
     print(f"{'part':64} {'CPU ms / sim s':>15} {'share':>7}")
     for name, cpu in parts.items():
         print(f"{name:64} {1000 * cpu / sim:15.2f} {100 * cpu / total:6.1f}%")
+        if name.startswith("MAVLink"):
+            print(f"{'  of which the bridge parsing the answers':64} {1000 * bridge_parse / sim:15.2f} "
+                  f"{100 * bridge_parse / total:6.1f}%")
     print(f"{'total':64} {1000 * total / sim:15.2f} {100.0:6.1f}%")
     print(f"in-process real-time factor: {sim / total:.1f}x per CPU second, {sim / wall:.1f}x wall "
           f"(one process, no UDP, timed parts); without the timing wrappers "
@@ -237,8 +257,7 @@ def main() -> int:
     print(f"deferred log writes (done after the answer, off the lockstep path when a core is free): "
           f"{1000 * plain['drain'] / plain['sim']:.2f} CPU ms / sim s of "
           f"{1000 * plain['cpu'] / plain['sim']:.2f}")
-    companion = sum(v for k, v in parts.items()
-                    if k.startswith(("MAVLink", "logging"))) - parts["  of which bridge parse of the answers"]
+    companion = sum(v for k, v in parts.items() if k.startswith(("MAVLink", "logging"))) - bridge_parse
     print(f"\nlibrary floor of the companion's MAVLink + logging share "
           f"({1000 * companion / sim:.2f} CPU ms / sim s in this run):")
     print(f"{'library call':72} {'per sim s':>9} {'us/call':>8} {'ms/sim s':>9}")
