@@ -14,10 +14,10 @@ of a shared machine only ever adds time).
    work), control (navigator, guidance, autopilot), logging (FlightLog). The in-process
    real-time factor is simulated time / total CPU time: what two processes on two idle cores
    would approach, minus the UDP round trip. The timing wrappers cost CPU themselves (about
-   2 us a wrapped call, half of it inside the timed window), so the same loop runs again without them and its real-time factor
-   is printed too; in that run the log is deferred and drained after each answer, as in the
-   companion process, and the CPU of those drains (log writes done while the bridge would be
-   stepping) is printed.
+   2 us a wrapped call, half of it inside the timed window), so the same loop runs again
+   without them and its real-time factor is printed too; in that run the log is deferred and
+   drained after each answer, as in the companion process, and the CPU of those drains (log
+   writes done while the bridge would be stepping) is printed.
 2. The library floor: what the companion's MAVLink + logging share would still cost if all of
    its own code were free: the MCAP messages written and MAVLink frames decoded and packed per
    simulated second (from the log's statistics), times the per-call CPU cost of ``mcap``'s

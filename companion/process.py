@@ -11,7 +11,8 @@ once. The core logs everything (``companion.logger.FlightLog``). A log opened wi
 queues its writes during ``handle``; this loop carries them out (``log.drain()``) right after
 the answers are sent, so in lockstep the bridge steps its physics while the companion logs.
 The loop flushes the log when idle for a second (the logger flushes itself on writes after a
-second of wall time), and closes it on SIGTERM/SIGINT or when ``--duration`` of simulation time has passed.
+second of wall time), and closes it on SIGTERM/SIGINT or when ``--duration`` of simulation time
+has passed.
 
 On start it prints ``READY bridge=<port> gcs=<port> log=<path>`` on stdout (flushed), for the
 programs that start it (``mpflight fly``/``sitl``, tests).
