@@ -201,7 +201,8 @@ class Lockstep:
     """Lockstep with the companion (the default), or realtime pacing."""
     enabled: bool = _flag(True, doc="lockstep (true) or realtime (false)")
     timeout_s: float = _num(0.1, 0.001, 60.0, doc="wall-clock wait for a frame's answer, s")
-    resends: int = _num(3, 0, 100, kind=int, doc="re-sends of a frame's HIL_SENSOR before giving up")
+    resends: int = _num(20, 0, 1000, kind=int,
+                       doc="re-sends of a frame's HIL_SENSOR before giving up")
     connect_timeout_s: float = _num(60.0, 0.0, 3600.0,
                                     doc="wall-clock wait for the companion's first answer, s")
     speedup: float = _num(1.0, 0.0, 1000.0, lo_open=True,
