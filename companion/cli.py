@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this much simulation time (default: until SIGTERM/SIGINT)")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign telemetry, obey only signed commands (docs/robustness.md)")
+    parser.add_argument("--state-dir", default=None, metavar="DIR",
+                        help="where the vehicle state (mission, home, current item, armed, mode) is kept across restarts "
+                             "(default: the log's directory; none with --no-log; docs/robustness.md)")
+    parser.add_argument("--no-state", action="store_true", help="keep no vehicle state on disk")
+    parser.add_argument("--bridge-timeout", type=float, default=1.0, metavar="S",
+                        help="wall seconds without a sensor frame before the bridge counts as lost (default %(default)s)")
     parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                         help="extra run metadata for the log (repeatable), e.g. seed=3 wind=6@270")
 
@@ -111,9 +117,46 @@ def build(args: argparse.Namespace):
             log.attach(Path(args.mission).name, mission_bytes, media)
         log.metadata("controllers", {**controller.metadata(),
                                      "wind_estimator": wind.name if wind else "none"})
+    store, state = open_store(args, log)
     core = Core(controller, CoreConfig(home=home, hold_until_start=args.hold_until_start,
-                                       signing_key=key), wind=wind, log=log)
+                                       signing_key=key), wind=wind, log=log, store=store)
+    if state is not None:
+        core.restore(state, str(store.path))
+    elif store is not None and store.refused is not None:
+        core.store_refused(store.refused)
     return core, log
+
+
+def state_dir(args: argparse.Namespace, log) -> Path | None:
+    """``--state-dir``, else the log's directory; None with ``--no-state`` or ``--no-log``."""
+    if getattr(args, "no_state", False):
+        return None
+    if getattr(args, "state_dir", None):
+        return Path(args.state_dir)
+    return None if log is None else Path(log.path).parent
+
+
+def open_store(args: argparse.Namespace, log):
+    """(store, loaded state or None). A damaged or foreign store file is refused with a
+    message naming the file and the key, set aside as ``<name>.refused``, and the companion
+    starts without it (``store.refused`` holds the reason)."""
+    from companion.store import StateStore, StoreError, store_path
+
+    directory = state_dir(args, log)
+    if directory is None:
+        return None, None
+    store = StateStore(store_path(directory))
+    try:
+        state = store.load()
+    except StoreError as exc:
+        store.refused = str(exc)
+        bad = store.set_aside()
+        print(f"mpflight companion: {exc}; starting without the stored state (file moved to "
+              f"{bad})", file=sys.stderr)
+        return store, None
+    if state is not None and log is not None:
+        log.attach(store.path.name, store.path.read_bytes(), "application/json")
+    return store, state
 
 
 def make_controller(name: str, use_wind: bool = True):
@@ -171,8 +214,10 @@ def run(args: argparse.Namespace) -> int:
     install_stop_handlers(stop)
     announce(bridge_ep.address[1], gcs_ep.address[1], log.path if log else None)
     try:
-        result = run_loop(core, bridge_ep, gcs_ep, log, args.duration, stop)
+        result = run_loop(core, bridge_ep, gcs_ep, log, args.duration, stop,
+                          bridge_timeout_s=args.bridge_timeout)
     finally:
+        core.close_store()
         if log is not None:
             log.close()
         bridge_ep.close()

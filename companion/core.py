@@ -37,6 +37,7 @@ from typing import Any, Protocol
 import numpy as np
 
 import contract.mavlink as contract
+from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
 from companion.link.gcs import GcsLink
@@ -46,12 +47,16 @@ from companion.link.wire import make_mav, mavlink2, pack
 from companion.measure import Measurements
 from companion.mission import POSITION_COMMANDS, RELATIVE_FRAMES
 from companion.navigator import Navigator, NavState
+from companion.store import StateStore, VehicleState
 
 M = mavlink2
 Outbound = list[tuple[str, bytes]]
 #: a HIL_SENSOR time beyond this (about 31 years of sim time) is malformed: it would overflow
 #: the log's nanosecond times (found by tests/test_fuzz_ports.py)
 MAX_SIM_US = 10**15
+#: /companion/event: one record per event (restart, lost/regained GCS or bridge; docs/topics.md)
+EVENT_SCHEMA = {"type": "object", "properties": {"event": {"type": "string"}},
+                "required": ["event"], "additionalProperties": True}
 
 
 @dataclass(frozen=True)
@@ -92,7 +97,7 @@ class Core:
 
     def __init__(self, controller: Controller, config: CoreConfig = CoreConfig(), *,
                  wind: WindSource | None = None, log: Any = None,
-                 registry: Registry | None = None) -> None:
+                 registry: Registry | None = None, store: StateStore | None = None) -> None:
         self.config = config
         self.controller = controller
         self.wind = wind
@@ -114,6 +119,13 @@ class Core:
         self._next_control_us = 0
         self._logged_items: list | None = None
         self._mission_state: tuple | None = None
+        #: the on-disk vehicle state (``companion.store``), written on every change
+        self.store = store
+        self.gcs_loss = GcsLossDetector()
+        self.bridge_lost = False
+        #: resumed mid-flight: answer no frame before the measurements can fly the aircraft
+        #: (the bridge's failsafe flies it meanwhile), rather than send neutral controls
+        self._answer_when_ready = False
 
     # -- the entry point -----------------------------------------------------------------
     def handle(self, raw: bytes, msg: Any, peer: str) -> Outbound:
@@ -132,6 +144,7 @@ class Core:
         if peer == "gcs":
             out = self._send_gcs(self.link.handle(msg, self.now_us))
             self._log_mission_state()
+            self._save_state()
             return out
         try:
             return self._on_bridge(msg)
@@ -180,14 +193,18 @@ class Core:
         return self._answer_frame(t_us)
 
     def _may_answer(self) -> bool:
+        if self._answer_when_ready and not self.meas.ready:
+            return False
         return not self.config.hold_until_start or self.nav.vehicle.mode == Mode.AUTO
 
     def _answer_frame(self, t_us: int) -> Outbound:
         if t_us >= self._next_control_us:
             self._next_control_us = (t_us // self.config.control_period_us + 1) \
                 * self.config.control_period_us
+            self._check_gcs_loss(t_us)
             if self.meas.ready:
                 self._guarded_control_step(t_us)
+                self._save_state()
         msg = self.bridge_mav.hil_actuator_controls_encode(
             t_us, list(self.controls) + [0.0] * 12,
             M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0,
@@ -266,6 +283,126 @@ class Core:
             alt_error_m=sp.altitude - nav.altitude, aspd_error_mps=sp.airspeed - nav.airspeed,
             xtrack_error_m=lat.cross_track))
 
+    # -- failsafes -----------------------------------------------------------------------
+    def _check_gcs_loss(self, t_us: int) -> None:
+        """Lost GCS (``companion.flight.failsafe``): STATUSTEXT on loss and on regain, RTL on
+        loss when ``FS_GCS_ACTION`` is 1 and the vehicle is armed (and not in RTL already)."""
+        change = self.gcs_loss.update(t_us, self.link.last_gcs_heartbeat_us(),
+                                      self.registry.get("FS_GCS_TIMEOUT"))
+        if change is None:
+            return
+        v = self.nav.vehicle
+        if change == LOST:
+            self.counters["gcs_lost"] += 1
+            act = int(self.registry.get("FS_GCS_ACTION")) == RTL and v.armed
+            what = "RTL" if act else "continuing"
+            v.statustext(M.MAV_SEVERITY_WARNING, f"GCS lost: no heartbeat for "
+                         f"{self.registry.get('FS_GCS_TIMEOUT'):g} s, {what}")
+            if act and v.mode != Mode.RTL:
+                self.nav.rtl()
+        else:
+            v.statustext(M.MAV_SEVERITY_INFO, f"GCS regained, mode {v.mode.name}")
+        self._event(f"gcs_{change}", mode=v.mode.name)
+
+    def on_bridge_silence(self, silent_s: float) -> Outbound:
+        """The process loop saw no HIL_SENSOR for ``silent_s`` s of WALL time (it cannot be
+        measured in simulation time: that stands still): the first call reports the lost bridge
+        (STATUSTEXT, log event, ``counters["bridge_lost"]``, system status CRITICAL), every call
+        returns a HEARTBEAT so a GCS still sees the vehicle. Not part of the replayed
+        behaviour: it depends on the wall clock."""
+        v = self.nav.vehicle
+        if not self.bridge_lost:
+            self.bridge_lost = True
+            self.counters["bridge_lost"] += 1
+            v.system_status = M.MAV_STATE_CRITICAL
+            v.statustext(M.MAV_SEVERITY_CRITICAL,
+                         f"Bridge lost: no sensor frames for {silent_s:.1f} s")
+            self._event("bridge_lost", silent_wall_s=silent_s)
+        return self._send_gcs(v.drain(self.now_us)
+                              + [v.message(M.MAVLINK_MSG_ID_HEARTBEAT, self.now_us)])
+
+    def on_bridge_frames(self, silent_s: float) -> Outbound:
+        """Sensor frames arrive again after a lost bridge (``silent_s`` wall seconds without)."""
+        if not self.bridge_lost:
+            return []
+        self.bridge_lost = False
+        v = self.nav.vehicle
+        v.system_status = None
+        v.statustext(M.MAV_SEVERITY_INFO, f"Bridge regained after {silent_s:.1f} s")
+        self._event("bridge_regained", silent_wall_s=silent_s)
+        return self._send_gcs(v.drain(self.now_us))
+
+    # -- the vehicle state on disk (companion.store) ---------------------------------------
+    def vehicle_state(self, clean_exit: bool = False) -> VehicleState:
+        """What the store records now (see ``companion.store``)."""
+        nav, v = self.nav, self.nav.vehicle
+        h = v.home
+        return VehicleState(tuple(nav.items), None if h is None else (h.lat_deg, h.lon_deg,
+                                                                     h.alt_amsl_m),
+                            max(v.mission_seq, 0) if nav.items else 0, nav.jump_counters(),
+                            v.armed, v.mode.name, nav.completed, clean_exit, self.now_us)
+
+    def _save_state(self, clean_exit: bool = False) -> None:
+        if self.store is None:
+            return
+        try:
+            self.store.write(self.vehicle_state(clean_exit), force=clean_exit)
+        except OSError as exc:     # a full disk must not stop the vehicle
+            self.counters["store_errors"] += 1
+            if self.counters["store_errors"] == 1:
+                self.nav.vehicle.statustext(M.MAV_SEVERITY_ERROR,
+                                            f"State store write failed: {exc.strerror or exc}")
+
+    def close_store(self) -> None:
+        """A clean exit (SIGTERM/SIGINT/--duration): the state is saved with ``clean_exit``,
+        so the next start keeps the mission but does not fly on (``VehicleState.resumes_flight``)."""
+        self._save_state(clean_exit=True)
+
+    def restore(self, state: VehicleState, source: str = "") -> None:
+        """Start from a stored state: mission, home, current item and DO_JUMP counters; armed
+        and mode too unless the last companion stopped on purpose. Armed in AUTO, the mission
+        is flown on from the current item, planned from wherever the aircraft is when the first
+        sensor frame arrives. An explicit home (``CoreConfig.home``) wins over the store's
+        only after a clean exit."""
+        nav, v = self.nav, self.nav.vehicle
+        if state.home is not None and (not state.clean_exit or self.config.home is None):
+            v.set_home(Home(*state.home))
+        if state.items:
+            self.link.missions.set_items(state.items)
+            nav.load_mission(list(state.items))
+        fly_on = state.resumes_flight()
+        if fly_on:
+            v.set_armed(True)
+            nav.resume(state.current, state.jumps_left)
+            self._answer_when_ready = True
+            what = f"resuming AUTO at item {state.current}"
+        else:
+            if state.items:
+                nav.set_current(state.current)
+            if not state.clean_exit:
+                v.set_armed(state.armed)
+                self._restore_mode(state.mode)
+            what = f"mode {v.mode.name}, {'armed' if v.armed else 'disarmed'}"
+        text = f"Restored {len(state.items)} mission items: {what}"
+        v.statustext(M.MAV_SEVERITY_INFO, text)
+        self.counters["state_restored"] += 1
+        self._event("state_restored", text=text, store=source, clean_exit=state.clean_exit)
+        if self.store is not None:
+            self._save_state()
+
+    def store_refused(self, reason: str) -> None:
+        """The store file found at start was refused (``reason`` names the file and key)."""
+        self.counters["state_refused"] += 1
+        self.nav.vehicle.statustext(M.MAV_SEVERITY_WARNING,
+                                    f"Stored state refused, starting without it: {reason}")
+        self._event("state_refused", text=reason)
+
+    def _restore_mode(self, name: str) -> None:
+        if name == "RTL":
+            self.nav.rtl()
+        elif name in ("LOITER", "CIRCLE"):
+            self.nav.loiter(math.nan, math.nan, math.nan, math.nan, Mode[name])
+
     # -- GCS side ------------------------------------------------------------------------
     def _send_gcs(self, msgs: list) -> Outbound:
         out: Outbound = []
@@ -303,6 +440,12 @@ class Core:
             self.log.location("/truth/location", lat, lon, alt, t)
         elif kind == "WIND_COV":
             self.log.truth("wind", {"wind_ned_mps": [msg.wind_x, msg.wind_y, msg.wind_z]}, t)
+
+    def _event(self, event: str, **fields: Any) -> None:
+        """A ``/companion/event`` record (docs/topics.md)."""
+        if self.log is not None:
+            self.log.topic("/companion/event", "mpflight.Event", {"event": event, **fields},
+                           self._time_ns(), schema=EVENT_SCHEMA)
 
     def _log_mission_state(self) -> None:
         """Mission state on change, waypoints when a new mission was installed."""

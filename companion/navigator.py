@@ -80,6 +80,8 @@ class Navigator:
         self._current_item = -1
         self._kind = "loiter"
         self._wind: tuple[float, float] = (0.0, 0.0)
+        self._jumps_at_start: dict[int, int] | None = None   # DO_JUMP counters to plan with
+        self._leg = None                                     # the mission leg being flown
         self.replans = 0
         params.on_change(lambda name, value: self._on_param(name))
         if home is not None:
@@ -110,10 +112,26 @@ class Navigator:
             return DENIED
         self.vehicle.set_mode(Mode.AUTO)
         self.reached, self.completed = [], False
+        self._jumps_at_start, self._leg = None, None
         self._current_item = first - 1      # DO_* items from ``first`` on count when passed
         self.vehicle.set_mission_current(first, len(self.items), M.MISSION_STATE_ACTIVE)
         self._request = ("mission", first)
         return ACCEPTED
+
+    def resume(self, current: int, jumps_left: dict[int, int]) -> int:
+        """Fly the mission on from item ``current`` with the DO_JUMP counters where a previous
+        flight left them (a restarted companion, ``companion.store``); planned from wherever the
+        aircraft is at the next update."""
+        result = self.start_mission(current, len(self.items) - 1)
+        self._jumps_at_start = dict(jumps_left)
+        return result
+
+    def jump_counters(self) -> dict[int, int]:
+        """The DO_JUMP counters (item index -> repeats left) as they stand on the mission leg
+        being flown; empty before a mission was planned."""
+        if self._leg is not None:
+            return dict(self._leg.jumps_left)
+        return dict(self._jumps_at_start or {})
 
     def rtl(self) -> int:
         self.vehicle.set_mode(Mode.RTL)
@@ -136,6 +154,7 @@ class Navigator:
         self._current_item = seq
         if self.vehicle.mode == Mode.AUTO:
             self._request = ("mission", seq)
+            self._jumps_at_start = None
             self.completed = False
             state = M.MISSION_STATE_ACTIVE
             self._current_item = seq - 1
@@ -159,6 +178,7 @@ class Navigator:
     def load_mission(self, items: list[MissionItem]) -> int:
         self.items = list(items)
         self.reached, self.completed = [], False
+        self._jumps_at_start, self._leg = None, None
         self._current_item = 0
         state = M.MISSION_STATE_NOT_STARTED if items else M.MISSION_STATE_NO_MISSION
         self.vehicle.set_mission_current(0, len(items), state)
@@ -183,6 +203,7 @@ class Navigator:
         g = self.guidance
         out = g.update(dt, (nav.north, nav.east), (nav.vn, nav.ve), nav.airspeed, wind)
         if self._request is None and self._kind == "mission":
+            self._leg = out.leg
             self._progress(out)
         if self.speed_override is not None:
             out = replace(out, airspeed=self._override_airspeed(out, wind))
@@ -219,7 +240,8 @@ class Navigator:
             mission = self._loiter_mission(nav, home, frame)
         planner, guidance = self._configs()
         plan = plan_mission(mission, pose, self.params.get("AIRSPEED_CRUISE"), wind, planner,
-                            start_index=first, start_altitude=nav.altitude)
+                            start_index=first, start_altitude=nav.altitude,
+                            jumps_left=self._jumps_at_start if kind == "mission" else None)
         self.mission, self._kind, self._wind = mission, kind, tuple(wind)
         if self.guidance is None:
             self.guidance = MissionGuidance(plan, nav.altitude, guidance)
@@ -284,6 +306,8 @@ class Navigator:
 
     def _on_param(self, name: str) -> None:
         if name in ("BANK_LIMIT_DEG", "LOITER_RADIUS", "AIRSPEED_CRUISE") and self.guidance:
+            if self._request is None and self._kind == "mission":
+                self._jumps_at_start = self.jump_counters()   # the loop counts go on
             self._request = self._request or self._replan_request()
 
     def _replan_request(self) -> tuple[str, int] | None:

@@ -34,19 +34,53 @@ class ProcessResult:
     outbound: int
 
 
+class BridgeWatch:
+    """Lost bridge, in WALL time (simulation time stands still without frames): no HIL_SENSOR
+    for ``timeout_s`` after a first one -> ``core.on_bridge_silence`` (reported once, then a
+    HEARTBEAT every ``HEARTBEAT_S``); the next HIL_SENSOR -> ``core.on_bridge_frames``."""
+    HEARTBEAT_S = 1.0
+
+    def __init__(self, core: Any, timeout_s: float) -> None:
+        self.core = core
+        self.timeout_s = timeout_s
+        self.last_frame: float | None = None
+        self._last_beat = 0.0
+
+    def frame(self, now: float) -> list:
+        out = []
+        if self.core.bridge_lost and self.last_frame is not None:
+            out = self.core.on_bridge_frames(now - self.last_frame)
+        self.last_frame = now
+        return out
+
+    def poll(self, now: float) -> list:
+        if self.last_frame is None or now - self.last_frame < self.timeout_s:
+            return []
+        if self.core.bridge_lost and now - self._last_beat < self.HEARTBEAT_S:
+            return []
+        self._last_beat = now
+        return self.core.on_bridge_silence(now - self.last_frame)
+
+
 def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
-             duration_s: float | None = None, stop: list | None = None) -> ProcessResult:
-    """Serve both endpoints until ``stop`` is non-empty or ``duration_s`` of sim time passed."""
+             duration_s: float | None = None, stop: list | None = None,
+             bridge_timeout_s: float = 1.0) -> ProcessResult:
+    """Serve both endpoints until ``stop`` is non-empty or ``duration_s`` of sim time passed;
+    a bridge silent for ``bridge_timeout_s`` wall seconds is reported lost (:class:`BridgeWatch`)."""
     stop = stop if stop is not None else []
     endpoints = {"bridge": bridge_ep, "gcs": gcs_ep}
     inbound = outbound = 0
     wall0 = time.perf_counter()
     last_write = time.monotonic()
+    watch = BridgeWatch(core, bridge_timeout_s)
     while not stop:
         try:
             ready, _, _ = select.select([bridge_ep, gcs_ep], [], [], 0.2)
         except InterruptedError:
             continue
+        for to, frame in watch.poll(time.monotonic()):
+            endpoints[to].send(frame)
+            outbound += 1
         if not ready:
             if log is not None and time.monotonic() - last_write > IDLE_FLUSH_S:
                 log.flush()
@@ -56,7 +90,9 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
             peer = "bridge" if ep is bridge_ep else "gcs"
             for received in ep.receive():
                 inbound += 1
-                for to, frame in core.handle(received.raw, received.msg, peer):
+                back = watch.frame(time.monotonic()) if ep is bridge_ep and \
+                    received.msg.get_type() == "HIL_SENSOR" else []
+                for to, frame in back + core.handle(received.raw, received.msg, peer):
                     endpoints[to].send(frame)
                     outbound += 1
         last_write = time.monotonic()

@@ -140,6 +140,20 @@ def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float
     return core
 
 
+def restore_attached_state(reader, core) -> None:
+    """A companion that started from a stored vehicle state (``companion.store``) attached the
+    file to its log: the replay starts from the same state, as the determinism rule asks."""
+    from companion.store import FILE_NAME, StoreError, parse
+
+    for att in reader.attachments():
+        if att.name == FILE_NAME:
+            try:
+                core.restore(parse(att.data, f"{reader.path}:{FILE_NAME}"), "log attachment")
+            except StoreError as exc:
+                raise ReplayError(str(exc)) from None
+            return
+
+
 def controller_note(reader, core) -> str | None:
     """A note when the controller the replay loaded is not the one the flight logged (another
     build key: the explicit MPC was rebuilt since, so the replay cannot be expected to match)."""
@@ -319,6 +333,7 @@ def replay(path: str, out_path: str | None = None, *, estimator: str | None = No
         _copy_extras(reader, log)
     try:
         core = build_core(run, changes.get("estimator"), sets, log)
+        restore_attached_state(reader, core)
         note = controller_note(reader, core)
         inbound, replayed = feed(core, reader)
     finally:

@@ -59,6 +59,8 @@ class SitlGcs:
         self.client = client
         self.pair = pair
         self.log = Path(log)
+        #: the companion logs of this pair, the first one first (one more per restart)
+        self.logs: list[Path] = [self.log]
         self.home_mission = home_mission
         self.sim_time_s = 0.0
         self.items: list = []
@@ -86,7 +88,7 @@ class SitlGcs:
         return msgs
 
     def _fail(self, what: str) -> str:
-        return f"{what}; log: {self.log}"
+        return f"{what}; log: {', '.join(str(p) for p in self.logs)}"
 
     def wait_message(self, kind: str | Iterable[str],
                      condition: Callable[[object], bool] | None = None,
@@ -239,6 +241,24 @@ class SitlGcs:
         self.arm()
         self.start_mission()
 
+    # -- restarts ----------------------------------------------------------------------
+    def kill_companion(self) -> None:
+        """SIGKILL the companion mid-flight (the bridge flies its failsafe meanwhile). Its log
+        stays unfinished (read it with ``companion.logread``); ``logs`` lists every log."""
+        self.pair.kill_companion()
+
+    def restart_companion(self, log: str | Path | None = None) -> Path:
+        """Start a new companion on the same ports with the same options and vehicle state
+        (``--state-dir``), logging to ``log`` (default ``<first log>-restart<n>.mcap``);
+        waits for its first HEARTBEAT (30 s of simulated time). Returns the new log."""
+        new = Path(log) if log is not None else self.logs[0].with_name(
+            f"{self.logs[0].stem}-restart{len(self.logs)}.mcap")
+        self.pair.restart_companion(["--log", str(new)])
+        self.logs.append(new)
+        self.log = new
+        self.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT after the restart")
+        return new
+
     @property
     def pids(self) -> list[int]:
         """Process ids of the companion and the bridge."""
@@ -272,8 +292,10 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     toml = log_path.with_suffix(".scenario.toml")
     toml.write_text(scenario_text)
     client = GcsClient()
+    # the vehicle state of this pair only (restart_companion finds it again)
+    state = ["--state-dir", str(log_path.with_suffix(".state"))]
     pair = Pair(companion_args(args, scenario_path, home_mission, log_path,
-                               f"127.0.0.1:{client.address[1]}", hold=False), toml)
+                               f"127.0.0.1:{client.address[1]}", hold=False) + state, toml)
     try:
         pair.start()
         client.vehicle = ("127.0.0.1", pair.gcs_port)

@@ -132,6 +132,8 @@ class Pair:
         self.companion: Child | None = None
         self.bridge: Child | None = None
         self.ports: dict[str, str] = {}
+        #: companions ended by ``kill_companion``
+        self.killed: list[Child] = []
         #: optional detours: "bridge" / "gcs" -> f(companion port) -> the port to use instead
         #: (``mpflight fly --link-faults`` puts a fault-injecting proxy there)
         self.via: dict = {}
@@ -148,6 +150,28 @@ class Pair:
                                         "127.0.0.1:0", "--target",
                                         f"127.0.0.1:{bridge_port}", *self.bridge_args])
         return self
+
+    def kill_companion(self) -> None:
+        """SIGKILL the companion (no clean-up: its log is left unfinished, its state file as it
+        was last written); kept in ``killed`` for its stderr."""
+        self.companion.proc.kill()
+        self.companion.proc.wait()
+        self.killed.append(self.companion)
+
+    def restart_companion(self, extra_args: list[str] = ()) -> dict[str, str]:
+        """Start a new companion on the same bridge and GCS ports, with the same options plus
+        ``extra_args`` (later options win: e.g. ``["--log", new_log]``); returns its READY
+        fields. The old one must have ended (``kill_companion``)."""
+        if self.companion is not None and self.companion.alive():
+            raise RuntimeError("restart_companion: the companion is still running")
+        bridge, gcs = self.ports["bridge"], self.ports["gcs"]
+        self.companion = _spawn("companion", ["companion", *self.companion_args,
+                                              "--bridge-port", f"127.0.0.1:{bridge}",
+                                              "--gcs-port", f"127.0.0.1:{gcs}", *extra_args])
+        ready = _ready_line(self.companion)
+        if (ready["bridge"], ready["gcs"]) != (bridge, gcs):
+            raise RuntimeError(f"restarted companion bound other ports: {ready}")
+        return ready
 
     @property
     def gcs_port(self) -> int:

@@ -25,8 +25,8 @@ def test_request_list_sends_every_parameter_with_count_and_index():
     assert by_name["AIRSPEED_CRUISE"].param_value == pytest.approx(23.0)
     assert by_name["AIRSPEED_CRUISE"].param_type == M.MAV_PARAM_TYPE_REAL32
     assert by_name["EST_HORIZON"].param_type == M.MAV_PARAM_TYPE_REAL32  # see params.py
-    for required in ("BANK_LIMIT_DEG", "MPC_Q_ALT", "MPC_R_ELEV", "GCS_LOSS_ACT",
-                     "GCS_LOSS_TMO_S"):
+    for required in ("BANK_LIMIT_DEG", "MPC_Q_ALT", "MPC_R_ELEV", "FS_GCS_ACTION",
+                     "FS_GCS_TIMEOUT"):
         assert required in by_name
     assert all(len(p.name) <= 16 for p in default_params())
 
@@ -60,7 +60,7 @@ def test_set_accepted_calls_back_and_echoes():
     (b"AIRSPEED_CRUISE", 80.0, "outside [15, 35] m/s"),
     (b"BANK_LIMIT_DEG", 2.0, "outside [5, 45] deg"),
     (b"EST_HORIZON", 10.5, "not an integer"),
-    (b"GCS_LOSS_TMO_S", math.nan, "not a finite number"),
+    (b"FS_GCS_TIMEOUT", math.nan, "not a finite number"),
     (b"MPC_R_ELEV", math.inf, "not a finite number"),
 ])
 def test_refused_set_echoes_current_value_and_warns(name, value, why):

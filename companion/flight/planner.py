@@ -59,7 +59,8 @@ class Leg:
     ``kind``: "waypoint", "loiter", "rtl" or "hold" (the endless circle after the mission, whose
     item_index is the last item's). ``target`` (north, east) m: the waypoint, loiter centre or home.
     ``remaining``: the flight sequence from this leg on (what a replan from here must fly, with
-    DO_JUMP counts as they stand); empty for the hold.
+    DO_JUMP counts as they stand); empty for the hold. ``jumps_left``: the DO_JUMP counters
+    (item index, repeats left) as they stand on this leg (what a restart resumes with).
     """
     item_index: int
     kind: str
@@ -70,6 +71,7 @@ class Leg:
     radius: float
     target: tuple[float, float]
     remaining: tuple[tuple[int, SpeedSetting], ...] = ()
+    jumps_left: tuple[tuple[int, int], ...] = ()
 
 
 @dataclass
@@ -89,14 +91,21 @@ class MissionPlan:
 
 
 def flight_sequence(mission: Mission, start_index: int = 0, cruise: SpeedSetting | None = None,
-                    max_steps: int = 256) -> list[tuple[int, SpeedSetting | None]]:
+                    max_steps: int = 256, jumps_left: dict[int, int] | None = None,
+                    counters: list[dict[int, int]] | None = None
+                    ) -> list[tuple[int, SpeedSetting | None]]:
     """Navigation items in flight order from ``start_index``, each with the speed then in force.
 
     DO_JUMP sends the sequence back ``param2`` times (-1: forever, cut at ``max_steps`` items);
     DO_CHANGE_SPEED with speed -1 keeps the speed. Stops after RTL or LOITER_UNLIM.
+    ``jumps_left`` (item index -> repeats left) starts the DO_JUMP counters where a flight left
+    them (a restart, ``companion.store``); missing ones start at their ``param2``. ``counters``,
+    when given, receives the counters as they stand at each item of the result.
     """
     items = mission.items
-    jumps_left = {i: int(it.param2) for i, it in enumerate(items) if it.command == DO_JUMP}
+    jumps_left = {i: int(it.param2) for i, it in enumerate(items) if it.command == DO_JUMP} | {
+        i: int(n) for i, n in (jumps_left or {}).items()
+        if 0 <= i < len(items) and items[i].command == DO_JUMP}
     speed, out, i = cruise, [], start_index
     while 0 <= i < len(items) and len(out) < max_steps:
         it = items[i]
@@ -110,6 +119,8 @@ def flight_sequence(mission: Mission, start_index: int = 0, cruise: SpeedSetting
                 speed = SpeedSetting(GROUNDSPEED if it.param1 == 1 else AIRSPEED, it.param2)
         else:
             out.append((i, speed))
+            if counters is not None:
+                counters.append(dict(jumps_left))
             if it.command in (NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM):
                 break
         i += 1
@@ -239,18 +250,24 @@ def _target(mission: Mission, frame: LocalFrame, item: MissionItem) -> tuple[flo
 def plan_mission(mission: Mission, start: Pose, airspeed: float,
                  wind: tuple[float, float] = (0.0, 0.0), config: PlannerConfig = PlannerConfig(),
                  start_index: int = 0, start_altitude: float | None = None,
-                 sequence: list[tuple[int, SpeedSetting]] | None = None) -> MissionPlan:
+                 sequence: list[tuple[int, SpeedSetting]] | None = None,
+                 jumps_left: dict[int, int] | None = None,
+                 sequence_jumps: list[dict[int, int]] | None = None) -> MissionPlan:
     """Plan ``mission`` from the aircraft's ``start`` pose (local north/east m, course rad).
 
     ``airspeed`` (m/s) is the cruise speed until a DO_CHANGE_SPEED; ``wind`` (north, east) m/s the
     current estimate; ``start_index`` the first item still to fly; ``start_altitude`` (AMSL m) the
     altitude an RTL keeps when no positioned item comes before it (default: home's);
-    ``sequence`` (instead of ``start_index``) the flight sequence to fly, as ``Leg.remaining``.
+    ``sequence`` (instead of ``start_index``) the flight sequence to fly, as ``Leg.remaining``,
+    with ``sequence_jumps`` its DO_JUMP counters per entry; ``jumps_left`` the counters to start
+    with at ``start_index`` (``flight_sequence``).
     """
     frame = LocalFrame(mission.home_lat, mission.home_lon, mission.home_alt)
     wind_speed = math.hypot(*wind)
+    jumps = list(sequence_jumps or []) if sequence is not None else []
     seq = list(sequence) if sequence is not None else \
-        flight_sequence(mission, start_index, SpeedSetting(AIRSPEED, airspeed))
+        flight_sequence(mission, start_index, SpeedSetting(AIRSPEED, airspeed),
+                        jumps_left=jumps_left, counters=jumps)
     targets = [_target(mission, frame, mission.items[i]) for i, _ in seq]
     path, legs, pose = Path(), [], start
     headings: dict[int, float] = {}
@@ -277,7 +294,9 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
             pose, radius = end, r_turn
             kind = "rtl" if item.command == NAV_RETURN_TO_LAUNCH else "waypoint"
         path.extend(segs)
-        legs.append(Leg(i, kind, s0, path.length, altitude, speed, radius, targets[k], tuple(seq[k:])))
+        counters = tuple(sorted(jumps[k].items())) if k < len(jumps) else ()
+        legs.append(Leg(i, kind, s0, path.length, altitude, speed, radius, targets[k],
+                        tuple(seq[k:]), counters))
         if not math.isfinite(path.length):
             break
     if math.isfinite(path.length):
@@ -304,5 +323,7 @@ def replan(plan: MissionPlan, mission: Mission, pose: Pose, s: float, wind: tupl
         hold = Path([_hold(pose, radius)])
         return MissionPlan(hold, [replace(leg, s_start=0.0, radius=radius, target=pose.ne)],
                            plan.frame, tuple(wind))
+    flown = plan.legs[next(k for k, lg in enumerate(plan.legs) if lg is leg):]
     return plan_mission(mission, pose, cruise, wind, config, start_altitude=leg.altitude,
-                        sequence=list(leg.remaining))
+                        sequence=list(leg.remaining),
+                        sequence_jumps=[dict(lg.jumps_left) for lg in flown if lg.kind != "hold"])

@@ -97,9 +97,10 @@ def default_params() -> list[Param]:
         Param("MPC_R_THR", REAL32, 1.0, 1e-4, 1e4, "1", "MPC weight: throttle move"),
         Param("EST_TYPE", INT32, 0, 0, 1, "enum", "wind estimator: 0 MHE, 1 Kalman filter"),
         Param("EST_HORIZON", INT32, 10, 2, 100, "steps", "MHE estimation horizon"),
-        Param("GCS_LOSS_ACT", INT32, 0, 0, 1, "enum",
-              "on GCS heartbeat loss: 0 continue mission, 1 RTL"),
-        Param("GCS_LOSS_TMO_S", REAL32, 20.0, 1.0, 600.0, "s", "GCS heartbeat loss timeout"),
+        Param("FS_GCS_ACTION", INT32, 0, 0, 1, "enum",
+              "on GCS heartbeat loss: 0 continue mission, 1 RTL (docs/robustness.md)"),
+        Param("FS_GCS_TIMEOUT", REAL32, 20.0, 1.0, 600.0, "s",
+              "GCS heartbeat loss timeout (simulation time)"),
     ]
 
 
