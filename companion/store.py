@@ -254,8 +254,7 @@ class StateStore:
 
     def write(self, state: VehicleState, force: bool = False) -> bool:
         """Save ``state`` unless it equals the last saved (``force``: always). Raises OSError."""
-        if not force and self._last is not None and \
-                replace(state, sim_time_us=0) == replace(self._last, sim_time_us=0):
+        if not force and self._last is not None and _same(state, self._last):
             return False
         save(self.path, state)
         self._last = state
@@ -267,3 +266,9 @@ class StateStore:
         bad = self.path.with_name(self.path.name + ".refused")
         os.replace(self.path, bad)
         return bad
+
+
+def _same(a: VehicleState, b: VehicleState) -> bool:
+    """Equal but for the time (NaN positions compare equal, as they are written: null)."""
+    a, b = replace(a, sim_time_us=0), replace(b, sim_time_us=0)
+    return a == b or to_json(a) == to_json(b)
