@@ -154,8 +154,14 @@ def open_store(args: argparse.Namespace, log):
         print(f"mpflight companion: {exc}; starting without the stored state (file moved to "
               f"{bad})", file=sys.stderr)
         return store, None
-    if state is not None and log is not None:
-        log.attach(store.path.name, store.path.read_bytes(), "application/json")
+    if state is not None:
+        print(f"mpflight companion: vehicle state from {store.path}: {len(state.items)} mission "
+              f"items, current {state.current}, "
+              + ("resuming the flight (armed, AUTO)" if state.resumes_flight() else
+                 "mission kept, disarmed" if state.clean_exit else
+                 f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}"), file=sys.stderr)
+        if log is not None:
+            log.attach(store.path.name, store.path.read_bytes(), "application/json")
     return store, state
 
 

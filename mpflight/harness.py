@@ -205,6 +205,28 @@ class SitlGcs:
                                        f"{self.client.statustexts[-1:]}"))
         self.items = items
 
+    def download_mission(self, timeout: float = 10.0) -> list:
+        """The mission the vehicle serves (MISSION_REQUEST_LIST, MISSION_REQUEST_INT each item,
+        MISSION_ACK), as :class:`companion.mission.MissionItem` (degrees; ``timeout`` simulated
+        seconds per answer)."""
+        from pymavlink.dialects.v20 import common as mavlink2
+
+        from companion.mission import MissionItem
+        c = self.client
+        c.send(c.mav.mission_request_list_encode(1, 1))
+        count = self.wait_message("MISSION_COUNT", timeout=timeout, what="MISSION_COUNT").count
+        items = []
+        for seq in range(count):
+            c.send(c.mav.mission_request_int_encode(1, 1, seq))
+            m = self.wait_message("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s, timeout,
+                                  what=f"MISSION_ITEM_INT {seq}")
+            scale = 1e-7 if m.frame in (mavlink2.MAV_FRAME_GLOBAL,
+                                        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT) else 1.0
+            items.append(MissionItem(m.seq, m.command, m.frame, m.param1, m.param2, m.param3,
+                                     m.param4, m.x * scale, m.y * scale, m.z, 0, m.autocontinue))
+        c.send(c.mav.mission_ack_encode(1, 1, mavlink2.MAV_MISSION_ACCEPTED))
+        return items
+
     def _command(self, name: str, command: int, *params: float) -> None:
         from pymavlink.dialects.v20 import common as mavlink2
 

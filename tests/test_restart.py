@@ -61,17 +61,27 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     # ... and that last command was the killed companion's (telemetry comes at 5-10 Hz)
     assert abs((engaged_t - silent_s) - sim_at_kill) < 0.5
     first_log = gcs.log
+    wall_kill = time.monotonic()
 
     gcs.restart_companion()
+    print(f"killed at sim {sim_at_kill:.2f} s; bridge failsafe engaged at t={engaged_t:.3f} s, "
+          f"{silent_s:.2f} s after the last command; new companion ready after "
+          f"{time.monotonic() - wall_kill:.1f} s wall")
     cur = gcs.wait_message("MISSION_CURRENT", timeout=10, what="MISSION_CURRENT after restart")
     assert cur.seq == KILL_AFTER + 1
     # queued at start-up, so it came with the first HEARTBEAT the restart waited for
     assert "Restored 7 mission items: resuming AUTO at item 3" in gcs.client.statustexts
     gcs.client.reached.clear()
+    served = gcs.download_mission()
+    assert [(it.command, it.frame) for it in served] == [(it.command, it.frame) for it in items]
+    assert all(abs(a.x - b.x) < 1e-6 and abs(a.y - b.y) < 1e-6 and abs(a.z - b.z) < 1e-3
+               for a, b in zip(served, items) if b.command == 16)
     for n in range(KILL_AFTER + 1, last + 1):
         gcs.wait_waypoint(n, timeout=150)
     assert gcs.client.reached == list(range(KILL_AFTER + 1, last + 1))
     gcs.wait_statustext(r"^Mission complete$", timeout=60)
+    print(f"resumed at item {KILL_AFTER + 1}, reached {gcs.client.reached}, mission complete "
+          f"at sim {gcs.sim_time_s:.1f} s")
     back = _wait_bridge_line(gcs.pair, re.compile(r"failsafe released"), wall_s=5)
     assert back is not None
 
@@ -97,3 +107,9 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     assert events[0]["event"] == "state_restored" and events[0]["clean_exit"] is False
     assert FILE_NAME in attachments
     assert _stored(gcs)["clean_exit"] is True
+    # determinism: the restarted companion's log replays byte for byte from its inbound
+    # frames and the stored state it started from (attached to the log)
+    from companion.replay import replay
+    result = replay(str(gcs.log))
+    assert result.matches, result.difference and result.difference.describe()
+    assert result.compared > 10_000
