@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the vehicle state (mission, home, current item, armed, mode) is kept across restarts "
                              "(default: the log's directory; none with --no-log; docs/robustness.md)")
     parser.add_argument("--no-state", action="store_true", help="keep no vehicle state on disk")
-    parser.add_argument("--bridge-timeout", type=float, default=1.0, metavar="S",
+    parser.add_argument("--bridge-timeout", type=float, default=2.0, metavar="S",
                         help="wall seconds without a sensor frame before the bridge counts as lost (default %(default)s)")
     parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                         help="extra run metadata for the log (repeatable), e.g. seed=3 wind=6@270")
@@ -204,6 +204,9 @@ def run(args: argparse.Namespace) -> int:
         bridge_bind = parse_address(args.bridge_port)
         gcs_bind = parse_address(args.gcs_port)
         gcs_target = None if args.gcs_target == "none" else parse_address(args.gcs_target)
+        if not args.bridge_timeout > 0:
+            raise ValueError(f"--bridge-timeout must be a positive number of seconds, got "
+                             f"{args.bridge_timeout}")
         core, log = build(args)
     except (MissionFileError, ValueError, OSError) as exc:
         print(f"mpflight companion: {exc}", file=sys.stderr)

@@ -308,8 +308,9 @@ class Core:
         """The process loop saw no HIL_SENSOR for ``silent_s`` s of WALL time (it cannot be
         measured in simulation time: that stands still): the first call reports the lost bridge
         (STATUSTEXT, log event, ``counters["bridge_lost"]``, system status CRITICAL), every call
-        returns a HEARTBEAT so a GCS still sees the vehicle. Not part of the replayed
-        behaviour: it depends on the wall clock."""
+        returns a HEARTBEAT so a GCS still sees the vehicle. The wall clock is an input here:
+        every call is logged (events ``bridge_lost``, then ``bridge_silent``), and a replay
+        makes the same calls at the same places (``companion.replay.feed``)."""
         v = self.nav.vehicle
         if not self.bridge_lost:
             self.bridge_lost = True
@@ -318,6 +319,8 @@ class Core:
             v.statustext(M.MAV_SEVERITY_CRITICAL,
                          f"Bridge lost: no sensor frames for {silent_s:.1f} s")
             self._event("bridge_lost", silent_wall_s=silent_s)
+        else:
+            self._event("bridge_silent", silent_wall_s=silent_s)
         return self._send_gcs(v.drain(self.now_us)
                               + [v.message(M.MAVLINK_MSG_ID_HEARTBEAT, self.now_us)])
 

@@ -64,7 +64,7 @@ class BridgeWatch:
 
 def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
              duration_s: float | None = None, stop: list | None = None,
-             bridge_timeout_s: float = 1.0) -> ProcessResult:
+             bridge_timeout_s: float = 2.0) -> ProcessResult:
     """Serve both endpoints until ``stop`` is non-empty or ``duration_s`` of sim time passed;
     a bridge silent for ``bridge_timeout_s`` wall seconds is reported lost (:class:`BridgeWatch`)."""
     stop = stop if stop is not None else []
@@ -78,9 +78,10 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
             ready, _, _ = select.select([bridge_ep, gcs_ep], [], [], 0.2)
         except InterruptedError:
             continue
-        for to, frame in watch.poll(time.monotonic()):
-            endpoints[to].send(frame)
-            outbound += 1
+        if bridge_ep not in ready:    # frames waiting: the bridge is there (we were slow)
+            for to, frame in watch.poll(time.monotonic()):
+                endpoints[to].send(frame)
+                outbound += 1
         if not ready:
             if log is not None and time.monotonic() - last_write > IDLE_FLUSH_S:
                 log.flush()

@@ -185,14 +185,40 @@ def _copy_extras(reader, log) -> None:
 
 
 # -- feeding and comparing ------------------------------------------------------------------
+#: /companion/event records that are inputs (the process loop's wall-clock observations) -> the
+#: core method the process called
+WALL_CLOCK_EVENTS = {"bridge_lost": "on_bridge_silence", "bridge_silent": "on_bridge_silence",
+                     "bridge_regained": "on_bridge_frames"}
+
+
+def _inputs(reader):
+    """(peer, raw frame) of every logged inbound frame, and (None, event) of every wall-clock
+    input event, in log order."""
+    topics = ["/mavlink/in/raw"] + (["/companion/event"] if "/companion/event"
+                                    in reader.info.topic_types else [])
+    if "/mavlink/in/raw" not in reader.info.topic_types:
+        return
+    for message in reader.messages(topics):
+        if message.topic == "/companion/event":
+            event = message.json()
+            if event.get("event") in WALL_CLOCK_EVENTS:
+                yield None, event
+        else:
+            yield message.peer, message.data
+
+
 def feed(core, reader) -> tuple[int, list[tuple[str, bytes]]]:
-    """Every logged inbound frame through ``core.handle``: (inbound count, outbound frames)."""
+    """Every logged inbound frame through ``core.handle``, and every wall-clock input event
+    (a lost bridge) through the core method the process called: (inbound count, outbound)."""
     from companion.link.endpoint import Parser
 
     parsers = {"bridge": Parser(), "gcs": Parser()}
     out: list[tuple[str, bytes]] = []
     n = 0
-    for _, peer, raw in reader.mavlink_frames("in"):
+    for peer, raw in _inputs(reader):
+        if peer is None:
+            out.extend(getattr(core, WALL_CLOCK_EVENTS[raw["event"]])(raw["silent_wall_s"]))
+            continue
         if peer not in parsers:
             raise ReplayError(f"{reader.path}: inbound frame from unknown peer {peer!r}")
         for received in parsers[peer].parse(raw):

@@ -94,7 +94,8 @@ def test_lost_bridge_is_reported_heartbeats_go_on_and_frames_pick_up_again(tmp_p
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion", "--bridge-port", "127.0.0.1:0", "--gcs-port",
          "127.0.0.1:0", "--gcs-target", f"127.0.0.1:{gcs.getsockname()[1]}",
-         "--controller", "pid", "--estimator", "none", "--no-log", "--no-state",
+         "--controller", "pid", "--estimator", "none", "--log", str(tmp_path / "lost.mcap"),
+         "--no-state",
          "--bridge-timeout", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     bridge = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -147,3 +148,8 @@ def test_lost_bridge_is_reported_heartbeats_go_on_and_frames_pick_up_again(tmp_p
     # the streams run on simulation time again (1 Hz HEARTBEAT), no longer CRITICAL
     assert after and all(m.system_status != mavlink2.MAV_STATE_CRITICAL for m in after)
     assert "bridge_lost=1" in err
+    # the wall-clock observations are logged as inputs: the log still replays byte for byte
+    from companion.replay import replay
+    result = replay(str(tmp_path / "lost.mcap"))
+    assert result.matches, result.difference and result.difference.describe()
+    assert result.compared > 100      # every frame sent, the lost-bridge notices included
