@@ -52,14 +52,17 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     assert (stored["current"], stored["armed"], stored["mode"]) == (KILL_AFTER + 1, True, "AUTO")
     assert len(stored["mission"]) == len(items) and stored["clean_exit"] is False
 
+    gcs.wait_message("ATTITUDE", timeout=1)      # the latest simulated time, just before the kill
     sim_at_kill = gcs.sim_time_s
     gcs.kill_companion()
     m = _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20)
     engaged_t, silent_s = float(m.group(1)), float(m.group(2))
     # the bridge waited 0.5 s of simulated time (its failsafe.timeout_s) after the last command
     assert silent_s <= 1.0
-    # ... and that last command was the killed companion's (telemetry comes at 5-10 Hz)
-    assert abs((engaged_t - silent_s) - sim_at_kill) < 0.5
+    # ... and that last command was the killed companion's: sent after the last telemetry seen
+    # (ATTITUDE at 10 Hz), and before the lockstep ran on for long (a loaded machine may delay
+    # the kill by some tens of ms of wall time, several simulated frames at lockstep speed)
+    assert sim_at_kill - 0.2 <= engaged_t - silent_s <= sim_at_kill + 1.0
     first_log = gcs.log
     wall_kill = time.monotonic()
 
