@@ -13,9 +13,11 @@ the mission:
 - ``clean_exit``: true when the companion stopped on purpose (SIGTERM/SIGINT/--duration);
 - ``sim_time_us``: the simulation time of the write (for people reading the file; not used).
 
-:func:`save` writes atomically (a temporary file in the same directory, flushed and fsynced,
-then ``os.replace``), so a reader (or a companion killed mid-write) sees the old file or the new
-one, never a mix. :func:`load` checks every key and raises :class:`StoreError` naming the file
+:func:`save` writes atomically (a temporary file in the same directory, then ``os.replace``),
+so a reader (or a companion killed mid-write) sees the old file or the new one, never a mix. It
+does not ``fsync``: the file survives the companion's death (the page cache is the kernel's),
+not an OS crash or power cut, which SITL does not need; an ``fsync`` on a busy disk can take a
+good part of a second, inside the lockstep loop. :func:`load` checks every key and raises :class:`StoreError` naming the file
 and the key; it never returns a half-read state.
 """
 from __future__ import annotations
@@ -90,7 +92,7 @@ def to_json(state: VehicleState) -> dict[str, Any]:
 
 
 def save(path: str | Path, state: VehicleState) -> None:
-    """Write ``state`` to ``path`` atomically (temp file + fsync + ``os.replace``)."""
+    """Write ``state`` to ``path`` atomically (temp file + ``os.replace``; no fsync)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(to_json(state), indent=1, allow_nan=False) + "\n"
@@ -98,8 +100,6 @@ def save(path: str | Path, state: VehicleState) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
