@@ -108,8 +108,11 @@ def setup(args: argparse.Namespace, prog: str):
 def companion_args(args: argparse.Namespace, mission_path: Path, mission, log_path: Path,
                    gcs_target: str, hold: bool) -> list[str]:
     home = f"{mission.home_lat!r},{mission.home_lon!r},{mission.home_alt!r}"
+    # each run its own vehicle state next to its log (runs sharing a log directory must not
+    # start from each other's missions; a restarted companion is given the same options)
     out = ["--gcs-port", "127.0.0.1:0", "--gcs-target", gcs_target, "--home", home,
-           "--mission", str(mission_path), "--log", str(log_path), "--estimator", args.estimator,
+           "--mission", str(mission_path), "--log", str(log_path),
+           "--state-dir", str(log_path.with_suffix(".state")), "--estimator", args.estimator,
            "--controller", args.controller,
            "--meta", f"seed={args.seed}", "--meta", f"wind={args.wind}",
            "--meta", f"turbulence={args.turbulence}", "--meta", f"realtime={args.realtime}",

@@ -314,10 +314,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     toml = log_path.with_suffix(".scenario.toml")
     toml.write_text(scenario_text)
     client = GcsClient()
-    # the vehicle state of this pair only (restart_companion finds it again)
-    state = ["--state-dir", str(log_path.with_suffix(".state"))]
     pair = Pair(companion_args(args, scenario_path, home_mission, log_path,
-                               f"127.0.0.1:{client.address[1]}", hold=False) + state, toml)
+                               f"127.0.0.1:{client.address[1]}", hold=False), toml)
     try:
         pair.start()
         client.vehicle = ("127.0.0.1", pair.gcs_port)
