@@ -59,6 +59,8 @@ class SitlGcs:
         self.client = client
         self.pair = pair
         self.log = Path(log)
+        #: the companion logs of this pair, the first one first (one more per restart)
+        self.logs: list[Path] = [self.log]
         self.home_mission = home_mission
         self.sim_time_s = 0.0
         self.items: list = []
@@ -86,7 +88,7 @@ class SitlGcs:
         return msgs
 
     def _fail(self, what: str) -> str:
-        return f"{what}; log: {self.log}"
+        return f"{what}; log: {', '.join(str(p) for p in self.logs)}"
 
     def wait_message(self, kind: str | Iterable[str],
                      condition: Callable[[object], bool] | None = None,
@@ -203,6 +205,28 @@ class SitlGcs:
                                        f"{self.client.statustexts[-1:]}"))
         self.items = items
 
+    def download_mission(self, timeout: float = 10.0) -> list:
+        """The mission the vehicle serves (MISSION_REQUEST_LIST, MISSION_REQUEST_INT each item,
+        MISSION_ACK), as :class:`companion.mission.MissionItem` (degrees; ``timeout`` simulated
+        seconds per answer)."""
+        from pymavlink.dialects.v20 import common as mavlink2
+
+        from companion.mission import MissionItem
+        c = self.client
+        c.send(c.mav.mission_request_list_encode(1, 1))
+        count = self.wait_message("MISSION_COUNT", timeout=timeout, what="MISSION_COUNT").count
+        items = []
+        for seq in range(count):
+            c.send(c.mav.mission_request_int_encode(1, 1, seq))
+            m = self.wait_message("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s, timeout,
+                                  what=f"MISSION_ITEM_INT {seq}")
+            scale = 1e-7 if m.frame in (mavlink2.MAV_FRAME_GLOBAL,
+                                        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT) else 1.0
+            items.append(MissionItem(m.seq, m.command, m.frame, m.param1, m.param2, m.param3,
+                                     m.param4, m.x * scale, m.y * scale, m.z, 0, m.autocontinue))
+        c.send(c.mav.mission_ack_encode(1, 1, mavlink2.MAV_MISSION_ACCEPTED))
+        return items
+
     def _command(self, name: str, command: int, *params: float) -> None:
         from pymavlink.dialects.v20 import common as mavlink2
 
@@ -238,6 +262,24 @@ class SitlGcs:
         self.upload_mission(path)
         self.arm()
         self.start_mission()
+
+    # -- restarts ----------------------------------------------------------------------
+    def kill_companion(self) -> None:
+        """SIGKILL the companion mid-flight (the bridge flies its failsafe meanwhile). Its log
+        stays unfinished (read it with ``companion.logread``); ``logs`` lists every log."""
+        self.pair.kill_companion()
+
+    def restart_companion(self, log: str | Path | None = None) -> Path:
+        """Start a new companion on the same ports with the same options and vehicle state
+        (``--state-dir``), logging to ``log`` (default ``<first log>-restart<n>.mcap``);
+        waits for its first HEARTBEAT (30 s of simulated time). Returns the new log."""
+        new = Path(log) if log is not None else self.logs[0].with_name(
+            f"{self.logs[0].stem}-restart{len(self.logs)}.mcap")
+        self.pair.restart_companion(["--log", str(new)])
+        self.logs.append(new)
+        self.log = new
+        self.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT after the restart")
+        return new
 
     @property
     def pids(self) -> list[int]:
