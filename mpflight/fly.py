@@ -200,9 +200,7 @@ def run(args: argparse.Namespace) -> int:
     gcs_target = "none" if faults else f"127.0.0.1:{client.address[1]}"
     pair = Pair(companion_args(args, mission_path, mission, log_path, gcs_target,
                                hold=not args.realtime), scenario_path)
-    if faults:
-        pair.via = {"bridge": lambda port: faults.start("bridge", port),
-                    "gcs": lambda port: faults.start("gcs", port)}
+    route_through(pair, faults)
     wall0 = time.perf_counter()
     seen: dict = {}
     try:
@@ -221,6 +219,14 @@ def run(args: argparse.Namespace) -> int:
             seen["link_faults"] = faults.counters()
     wall = time.perf_counter() - wall0
     return finish(args, mission, log_path, wall, pair, seen)
+
+
+def route_through(pair, faults) -> None:
+    """Put the fault proxies (``mpflight.faults.ProxyThreads``, or None: nothing) on the pair's
+    bridge link and GCS link; they start with the pair (``Pair.via``)."""
+    if faults:
+        pair.via = {"bridge": lambda port: faults.start("bridge", port),
+                    "gcs": lambda port: faults.start("gcs", port)}
 
 
 def _link_faults(args: argparse.Namespace):

@@ -10,6 +10,8 @@ Load it with ``pytest_plugins = ["mpflight.harness"]`` in a test module or the r
   waits). Both processes are stopped on every exit (SIGTERM, then SIGKILL after a grace period).
 - the fixture ``sitl``: a factory, ``gcs = sitl(wind="5@270", seed=2)``, stopped at teardown;
   its logs go to the test's ``tmp_path`` and are named in a report section when the test fails.
+- :func:`attach_sitl`, a context manager: a :class:`SitlGcs` for a vehicle that is already
+  running (``mpflight sitl``, found by the GCS port it prints); it starts and stops nothing.
 
 Every ``timeout`` is **simulation** seconds, read from the vehicle's telemetry (``time_boot_ms``
 of its messages, which the companion stamps with the bridge's simulated time). A wall-clock cap
@@ -68,6 +70,12 @@ class SitlGcs:
         self.reached_at: dict[int, tuple[float, float, float]] = {}
         #: received, not yet looked at by a wait (the rest of the batch after a wait's match)
         self._pending: collections.deque = collections.deque()
+        #: a message with ``time_boot_ms`` has been seen (until then sim_time_s is unknown)
+        self._time_seen = False
+        #: the fault-injecting proxies (:class:`mpflight.faults.ProxyThreads`) with
+        #: ``link_faults``, else None; their ``counters()`` stay readable after the stop
+        self.faults = None
+        self._others: list[SitlGcs] = []
 
     # -- what was seen -----------------------------------------------------------------
     def _poll(self, timeout_s: float):
@@ -76,6 +84,7 @@ class SitlGcs:
             t = getattr(m, "time_boot_ms", None)
             if t is not None:
                 self.sim_time_s = max(self.sim_time_s, t / 1000.0)
+                self._time_seen = True
             kind = m.get_type()
             if kind == "GLOBAL_POSITION_INT":
                 self.position = (m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0)
@@ -100,7 +109,10 @@ class SitlGcs:
         if what is None:
             what = f"wait_message({sorted(kinds)})"
         self._pending.extend(self._poll(0.0))
-        sim0, wall0 = self.sim_time_s, time.monotonic()
+        # the simulated interval starts at the first time stamp seen (a GCS that attaches to
+        # a running vehicle does not know its time before)
+        sim0 = self.sim_time_s if self._time_seen else None
+        wall0 = time.monotonic()
         wall_cap = WALL_CAP_BASE_S + WALL_CAP_PER_SIM_S * timeout
         while True:
             if not self._pending:
@@ -109,15 +121,17 @@ class SitlGcs:
                 m = self._pending.popleft()
                 if m.get_type() in kinds and (condition is None or condition(m)):
                     return m
+            if sim0 is None and self._time_seen:
+                sim0 = self.sim_time_s
             desc = what() if callable(what) else what
-            if self.sim_time_s - sim0 >= timeout:
+            if sim0 is not None and self.sim_time_s - sim0 >= timeout:
                 raise SitlTimeout(self._fail(
                     f"{desc}: not met within {timeout:g} s of "
                     f"simulation time (sim {sim0:.1f} -> {self.sim_time_s:.1f} s)"))
             if time.monotonic() - wall0 > wall_cap:
                 raise SitlTimeout(self._fail(
                     f"{desc}: wall-clock cap of {wall_cap:g} s reached at sim "
-                    f"{self.sim_time_s:.1f} s (started at {sim0:.1f} s)"))
+                    f"{self.sim_time_s:.1f} s (started at {sim0 or 0.0:.1f} s)"))
             if not self.pair.alive():
                 raise SitlError(self._fail(f"{desc}: a process ended: {self._stderr()}"))
 
@@ -155,6 +169,15 @@ class SitlGcs:
         m = self.wait_message("STATUSTEXT", lambda m: rx.search(m.text) is not None, timeout,
                               what=f"wait_statustext({pattern!r})")
         return m.text
+
+    def wait_mission_complete(self, timeout: float = SIM_SECONDS):
+        """Wait for MISSION_CURRENT with mission_state COMPLETE (streamed, so a lossy link
+        loses no more than one report of it); returns that message."""
+        from pymavlink.dialects.v20 import common as mavlink2
+
+        complete = mavlink2.MISSION_STATE_COMPLETE
+        return self.wait_message("MISSION_CURRENT", lambda m: m.mission_state == complete,
+                                 timeout, what="wait_mission_complete()")
 
     def wait_waypoint(self, n: int, max_dist: float | None = None,
                       timeout: float = SIM_SECONDS) -> float | None:
@@ -244,12 +267,40 @@ class SitlGcs:
         """Process ids of the companion and the bridge."""
         return [c.proc.pid for c in (self.pair.companion, self.pair.bridge) if c is not None]
 
+    def another_gcs(self, signing_key: bytes | str | Path | None = None) -> "SitlGcs":
+        """A second ground station (its own socket and :class:`GcsClient`, system 255) on the
+        same vehicle, e.g. one without the signing key. ``signing_key``: the 32-byte key, a
+        key file, or None (unsigned). The vehicle answers it once it has sent its first
+        HEARTBEAT (on its first wait). Closed with this one."""
+        from mpflight.gcs_client import GcsClient
+
+        other = SitlGcs(GcsClient(vehicle=self.client.vehicle, signing_key=_key(signing_key)),
+                        self.pair, self.log, self.home_mission)
+        self._others.append(other)
+        return other
+
+    def close(self) -> None:
+        """Close this GCS's socket and those of :meth:`another_gcs` (the processes are
+        stopped by :func:`start_sitl`)."""
+        for other in self._others:
+            other.close()
+        self.client.close()
+
+
+def _key(signing_key: bytes | str | Path | None) -> bytes | None:
+    if signing_key is None or isinstance(signing_key, bytes):
+        return signing_key
+    from companion.link.signing import load_key
+    return load_key(signing_key)
+
 
 @contextlib.contextmanager
 def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed: int = 1,
                turbulence: str = "none", mission: str | Path | Sequence | None = None,
                log: str | Path | None = None, estimator: str = "mhe",
-               controller: str = "mpc") -> Iterator[SitlGcs]:
+               controller: str = "mpc", signing_key: str | Path | None = None,
+               realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
+               fault_seed: int = 1) -> Iterator[SitlGcs]:
     """Start a lockstep pair and yield its :class:`SitlGcs`; stops both processes on any exit.
 
     ``scenario``: the mission file whose home and first waypoint set the start (over home, at the
@@ -258,33 +309,88 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     ``wind``: ``SPEED@FROM_DEG`` (m/s, degrees true it blows from). ``seed``: the bridge's
     sensor and turbulence seed. ``mission``: uploaded before yielding when given (a file, its
     home set first, or items). ``log``: the MCAP log path (default ``logs/<time>-<mission>``).
+    ``estimator`` (mhe, kf, none) and ``controller`` (mpc, pid): the companion's.
+    ``signing_key``: a key file (raw 32 bytes or hex, docs/robustness.md): the companion
+    requires signed commands (``--signing-key``) and this GCS signs with the key.
+    ``realtime``, ``speedup``: pace the bridge by the wall clock, ``speedup`` times real time
+    (``mpflight fly --realtime --speedup``); timeouts stay in simulated seconds.
+    ``link_faults``: a fault spec (``"drop=0.1,jitter_ms=20"``, :func:`mpflight.faults.parse_spec`)
+    applied by a seeded proxy on the bridge link (seed ``fault_seed``) and one on the GCS link
+    (``fault_seed + 1``), as ``mpflight fly --link-faults``; see :attr:`SitlGcs.faults`.
     """
-    from mpflight.fly import companion_args, prepare
+    from mpflight.fly import companion_args, prepare, route_through
     from mpflight.gcs_client import GcsClient
     from mpflight.pair import Pair
 
     scenario_path = Path(scenario) if scenario is not None else DEFAULT_MISSION
-    args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed, realtime=False,
-                              speedup=1.0, estimator=estimator, controller=controller,
-                              log=None if log is None else str(log), signing_key=None)
+    args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed, realtime=realtime,
+                              speedup=speedup, estimator=estimator, controller=controller,
+                              log=None if log is None else str(log),
+                              signing_key=None if signing_key is None else str(signing_key))
     home_mission, _, _, log_path, scenario_text = prepare(args, scenario_path)
+    faults = None
+    if link_faults:
+        from mpflight.faults import ProxyThreads, parse_spec
+        faults = ProxyThreads(parse_spec(link_faults), fault_seed)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     toml = log_path.with_suffix(".scenario.toml")
     toml.write_text(scenario_text)
-    client = GcsClient()
-    pair = Pair(companion_args(args, scenario_path, home_mission, log_path,
-                               f"127.0.0.1:{client.address[1]}", hold=False), toml)
+    client = GcsClient(signing_key=_key(signing_key))
+    # through a proxy, telemetry must go only to the proxy (which forwards it to the client)
+    gcs_target = "none" if faults else f"127.0.0.1:{client.address[1]}"
+    pair = Pair(companion_args(args, scenario_path, home_mission, log_path, gcs_target,
+                               hold=False), toml)
+    route_through(pair, faults)
+    gcs = SitlGcs(client, pair, log_path, home_mission)
+    gcs.faults = faults
     try:
         pair.start()
         client.vehicle = ("127.0.0.1", pair.gcs_port)
-        gcs = SitlGcs(client, pair, log_path, home_mission)
         gcs.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT")
         if mission is not None:
             gcs.upload_mission(mission)
         yield gcs
     finally:
         pair.stop()
-        client.close()
+        if faults is not None:
+            faults.stop()
+        gcs.close()
+
+
+class _Running:
+    """Stands in for a :class:`~mpflight.pair.Pair` that someone else started: alive while
+    ``process`` (when given) runs; no children of ours."""
+
+    companion = bridge = None
+
+    def __init__(self, gcs_port: int, process=None) -> None:
+        self.gcs_port = gcs_port
+        self.process = process
+
+    def alive(self) -> bool:
+        return self.process is None or self.process.poll() is None
+
+
+@contextlib.contextmanager
+def attach_sitl(gcs_port: int, log: str | Path | None = None, *,
+                signing_key: bytes | str | Path | None = None, process=None,
+                home_mission=None) -> Iterator[SitlGcs]:
+    """A :class:`SitlGcs` for a vehicle that is already running, e.g. ``mpflight sitl`` (it
+    prints ``SITL gcs=<port> log=<path>``): its GCS UDP port on 127.0.0.1 and its log (named
+    in failure messages). ``process`` (a ``subprocess.Popen``), when given, is watched: a wait
+    raises :class:`SitlError` once it has ended. Yields after the first HEARTBEAT (the vehicle
+    answers any GCS that speaks, so no ``--gcs-target`` is needed); closes only its socket.
+    Waits count simulated time from the first time stamp this GCS receives."""
+    from mpflight.gcs_client import GcsClient
+
+    client = GcsClient(vehicle=("127.0.0.1", int(gcs_port)), signing_key=_key(signing_key))
+    gcs = SitlGcs(client, _Running(int(gcs_port), process), Path(log or "(log unknown)"),
+                  home_mission)
+    try:
+        gcs.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT")
+        yield gcs
+    finally:
+        gcs.close()
 
 
 _LOGS = pytest.StashKey[list]()

@@ -39,46 +39,28 @@ def actuator_frames(log: Path) -> list[bytes]:
 
 def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
                   kill_after_ms: int) -> tuple[Path, int]:
-    """Fly the default mission with a real bridge/companion pair, SIGKILL the companion once the
-    GCS has seen ``kill_after_ms`` of simulation time and 1.5 s of wall time more (the logger
-    flushes every second of wall time). Returns (its log, the sim time in ms the GCS had seen).
+    """Fly the default mission with a real bridge/companion pair (``mpflight.harness``), SIGKILL
+    the companion once the GCS has seen ``kill_after_ms`` of simulation time and 1.5 s of wall
+    time more (the logger flushes every second of wall time). Returns (its log, the sim time in
+    ms the GCS had seen).
 
-    ``start_mission``: upload and start the mission (the companion holds frame 0 until then);
-    else the aircraft flies from its start without a mission."""
-    import argparse
+    ``start_mission``: upload, arm and start the mission; else the aircraft loiters at its start
+    without a mission."""
     import os
     import signal
     import time
 
-    from mpflight.fly import companion_args, prepare
-    from mpflight.gcs_client import GcsClient
-    from mpflight.pair import Pair
+    from mpflight.harness import start_sitl
 
-    args = argparse.Namespace(wind=wind, turbulence="none", seed=seed, realtime=False,
-                              speedup=1.0, estimator="mhe", controller="mpc",
-                              log=str(tmp / "k.mcap"))
-    mission, _, _, log_path, scenario = prepare(args, DEFAULT_MISSION)
-    (tmp / "k.toml").write_text(scenario)
-    client = GcsClient()
-    pair = Pair(companion_args(args, DEFAULT_MISSION, mission, log_path,
-                               f"127.0.0.1:{client.address[1]}", hold=start_mission),
-                tmp / "k.toml")
-    try:
-        pair.start()
-        client.vehicle = ("127.0.0.1", pair.gcs_port)
+    with start_sitl(wind=wind, seed=seed, log=tmp / "k.mcap") as gcs:
         if start_mission:
-            client.fly_mission(mission)
-        deadline = time.monotonic() + 120
-        while client.last_time_ms < kill_after_ms and time.monotonic() < deadline:
-            client.poll(0.1)
-        seen_ms = client.last_time_ms
-        assert seen_ms >= kill_after_ms, "the flight got going"
+            gcs.fly(DEFAULT_MISSION)
+        gcs.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= kill_after_ms,
+                         timeout=kill_after_ms / 1000.0, what="the flight got going")
+        seen_ms = int(gcs.sim_time_s * 1000.0)
         t_seen = time.monotonic()
-        while time.monotonic() - t_seen < 1.5:
-            client.poll(0.1)
-        os.kill(pair.companion.proc.pid, signal.SIGKILL)
-        pair.companion.proc.wait(10)
-    finally:
-        pair.stop()
-        client.close()
-    return Path(log_path), seen_ms
+        while time.monotonic() - t_seen < 1.5:     # wall time: the logger's flush period
+            gcs.client.poll(0.1)
+        os.kill(gcs.pair.companion.proc.pid, signal.SIGKILL)
+        gcs.pair.companion.proc.wait(10)
+    return gcs.log, seen_ms

@@ -1,27 +1,23 @@
 """MAVLink 2 signing on the GCS link (issue 8, item 6).
 
-The process test starts the real companion with ``--signing-key`` and talks to it over UDP
-with ``mpflight.gcs_client.GcsClient``: one GCS without a key, one with a wrong key, one with
-the key. Each tries to upload a mission, arm, change a parameter and change the mode.
+The process test starts the real bridge and companion with ``--signing-key`` on the harness
+(``mpflight.harness``, ``sitl(signing_key=...)``) and talks to it over UDP: one GCS without a
+key, one with a wrong key (``SitlGcs.another_gcs``), one with the key. Each tries to upload a
+mission, arm, change a parameter and change the mode; answers are waited for in simulated time.
 """
 from __future__ import annotations
 
-import secrets
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
-import contract.mavlink as contract
 from companion.link.gcs import GcsLink
 from companion.link.signing import SigningKeyError, load_key, requires_signature
 from companion.link.wire import make_mav, pack
 from companion.link.endpoint import Parser
 from companion.logread import FlightLogReader
 from companion.mission import MissionItem
-from mpflight.gcs_client import GcsClient
+from mpflight.harness import SitlGcs
 from pymavlink.dialects.v20 import common as M
 
 SEED = 8_2026
@@ -108,88 +104,65 @@ def test_link_refuses_unsigned_commands_and_signs_its_output():
     assert len(frame) == 10 + frame[1] + 2 + 13          # header, payload, CRC, signature
 
 
-# -- the real companion over UDP ---------------------------------------------------------------
+# -- the real vehicle over UDP -----------------------------------------------------------------
 MISSION = [MissionItem(seq=k, frame=3, command=16, current=0, autocontinue=1, param1=0,
                        param2=0, param3=0, param4=float("nan"), x=HOME[0] + 0.004 * k,
                        y=HOME[1] + 0.004, z=80.0) for k in range(3)]
+#: simulated seconds for an answer (the requests are answered in the loop's next step)
+ANSWER_S = 5.0
 
 
-class Companion:
-    def __init__(self, tmp: Path, key_file: Path) -> None:
-        self.log = tmp / "signed.mcap"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "companion", "--bridge-port", "0", "--gcs-port", "0",
-             "--gcs-target", "none", "--controller", "pid", "--estimator", "none",
-             "--home", ",".join(map(str, HOME)), "--log", str(self.log),
-             "--signing-key", str(key_file)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline()
-        assert line.startswith("READY"), line + self.proc.stderr.read()
-        self.gcs_port = int(line.split("gcs=")[1].split()[0])
-        self.ready_line = line
-
-    def stop(self) -> tuple[str, str]:
-        self.proc.terminate()
-        out, err = self.proc.communicate(timeout=60)
-        return self.ready_line + out, err
+def _mission_count(gcs: SitlGcs) -> int:
+    """MISSION_REQUEST_LIST -> MISSION_COUNT (reading is allowed without the key)."""
+    gcs.client.send(gcs.client.mav.mission_request_list_encode(1, 1, 0))
+    count = gcs.wait_message("MISSION_COUNT", timeout=ANSWER_S).count
+    gcs.client.send(gcs.client.mav.mission_ack_encode(1, 1, 0, 0))
+    return count
 
 
-def _client(port: int, key: bytes | None) -> GcsClient:
-    return GcsClient(vehicle=(contract.LOOPBACK, port), signing_key=key)
-
-
-def _heartbeat(client: GcsClient, timeout_s: float = 5.0):
-    """The vehicle's HEARTBEAT on request (without a bridge no sim time passes: no streams)."""
-    client.send(client.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                               M.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0))
-    return client.wait_for("HEARTBEAT", timeout_s, lambda m: m.get_srcSystem() == 1)
-
-
-def _try_everything(client: GcsClient) -> dict:
+def _try_everything(gcs: SitlGcs) -> dict:
     """Upload, arm, set a parameter, set the mode; what the vehicle shows afterwards."""
+    client = gcs.client
     result = {"upload": client.upload(MISSION, timeout_s=5.0),
               "arm": client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=3.0)}
     client.send(client.mav.param_set_encode(1, 1, b"WP_RADIUS", 55.0, M.MAV_PARAM_TYPE_REAL32))
     client.send(client.mav.set_mode_encode(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 11))  # RTL
-    time.sleep(0.3)     # wall clock only: the companion has no bridge, so no sim time passes
+    # the vehicle handles one sender's datagrams in order: these answers come after the above
     client.send(client.mav.param_request_read_encode(1, 1, b"WP_RADIUS", -1))
-    value = client.wait_for("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
-    result["wp_radius"] = value.param_value if value is not None else None
-    client.send(client.mav.mission_request_list_encode(1, 1, 0))
-    count = client.wait_for("MISSION_COUNT", 3.0)
-    result["mission_count"] = count.count if count is not None else None
-    client.send(client.mav.mission_ack_encode(1, 1, 0, 0))
-    beat = _heartbeat(client)
+    value = gcs.wait_message("PARAM_VALUE", lambda m: m.param_id == "WP_RADIUS", ANSWER_S)
+    result["wp_radius"] = value.param_value
+    result["mission_count"] = _mission_count(gcs)
+    beat = gcs.wait_message("HEARTBEAT", lambda m: m.get_srcComponent() == 1, ANSWER_S)
     result["mode_rtl"] = beat.custom_mode == 11
     result["armed"] = bool(beat.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
     return result
 
 
-def test_only_the_gcs_with_the_key_commands_the_vehicle(tmp_path):
+def test_only_the_gcs_with_the_key_commands_the_vehicle(sitl, tmp_path):
     key = _key(SEED)
     key_file = tmp_path / "gcs.key"
     key_file.write_text(key.hex() + "\n")
-    companion = Companion(tmp_path, key_file)
-    clients = []
-    try:
-        results = {}
-        for name, k in (("no key", None), ("wrong key", _key(SEED + 1)), ("key", key)):
-            client = _client(companion.gcs_port, k)
-            clients.append(client)
-            beat = _heartbeat(client)
-            assert beat is not None, f"{name}: no telemetry"
-            assert beat.get_header().incompat_flags & M.MAVLINK_IFLAG_SIGNED   # signed output
-            results[name] = _try_everything(client)
-    finally:
-        out, err = companion.stop()
-        for c in clients:
-            c.close()
+    keyed = sitl(signing_key=key_file, controller="pid", estimator="none")   # signs with the key
+    installed = _mission_count(keyed)
+    assert installed != len(MISSION)
+    results = {}
+    # each GCS is made when its turn comes: the vehicle sends every answer to every GCS it has
+    # heard, so an older socket holds the answers to the others' requests
+    for name, k in (("no key", None), ("wrong key", _key(SEED + 1)), ("key", key)):
+        gcs = keyed.another_gcs(k)
+        beat = gcs.wait_message("HEARTBEAT", timeout=ANSWER_S, what=f"{name}: telemetry")
+        assert beat.get_header().incompat_flags & M.MAVLINK_IFLAG_SIGNED   # signed output
+        results[name] = _try_everything(gcs)
+    keyed.pair.stop()
+    companion = keyed.pair.companion
+    out = companion.proc.stdout.read()
+    err = "".join(companion.stderr) + "".join(keyed.pair.bridge.stderr)
     for name in ("no key", "wrong key"):
         r = results[name]
         assert r["upload"] == M.MAV_MISSION_DENIED, (name, r)
         assert r["arm"] == M.MAV_RESULT_DENIED, (name, r)
         assert r["wp_radius"] == pytest.approx(30.0), (name, r)   # default kept
-        assert r["mission_count"] == 0, (name, r)                 # reading is allowed
+        assert r["mission_count"] == installed, (name, r)         # reading is allowed
         assert not r["mode_rtl"] and not r["armed"], (name, r)
     r = results["key"]
     assert r["upload"] == M.MAV_MISSION_ACCEPTED, r
@@ -199,13 +172,13 @@ def test_only_the_gcs_with_the_key_commands_the_vehicle(tmp_path):
     assert r["mode_rtl"] and r["armed"], r
     # the key appears nowhere: not on stdout/stderr, not in the (decompressed) log's
     # messages, metadata or attachments, raw or in hex
-    log_bytes = _log_content(companion.log)
+    log_bytes = _log_content(keyed.log)
     assert len(log_bytes) > 1000
     for form in (key, key.hex().encode(), key.hex().upper().encode()):
         assert form not in log_bytes
         assert form.decode("latin-1") not in out + err
-    # refusals: a STATUSTEXT (at most 1/s of sim time; none passes here) in the log, and
-    # per type on the exit line: 2 GCSs x (arm; count; param; mode)
+    # refusals: a STATUSTEXT (at most 1/s of sim time) in the log, and per type on the exit
+    # line: 2 GCSs x (arm; count; param; mode)
     assert b"Refused unsigned MISSION_COUNT from 255/190" in log_bytes
     assert ("refused unsigned COMMAND_LONG=2 MISSION_COUNT=2 PARAM_SET=2 SET_MODE=2"
             in err), err

@@ -1,23 +1,22 @@
-"""``mpflight sitl`` with a separate pymavlink GCS: upload, arm, start, and every item reached.
+"""``mpflight sitl`` started as a user starts it, and a separate GCS: upload, arm, start, and
+every item reached.
 
-The GCS (``mpflight.gcs_client``, in this test process) knows only the port ``mpflight sitl``
-prints; the mission (two waypoints and RTL) is uploaded with the mission protocol, started with
-MISSION_START, and MISSION_ITEM_REACHED must arrive for items 0, 1, 2, followed by MISSION_CURRENT
-with state COMPLETE. Waits are on the simulation time the vehicle reports (GLOBAL_POSITION_INT),
-with a wall-clock guard only against a hang.
+``mpflight sitl`` runs as a real subprocess; the GCS (the harness's client,
+``mpflight.harness.attach_sitl``, in this test process) knows only the port it prints. The
+mission (two waypoints and RTL) is uploaded with the mission protocol (home set first), started
+with MISSION_START, and MISSION_ITEM_REACHED must arrive for items 0, 1, 2, followed by
+MISSION_CURRENT with state COMPLETE within 600 s of the simulation time the vehicle reports.
 """
 from __future__ import annotations
 
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.flight.mission_files import load_mission
-from mpflight.gcs_client import GcsClient
+from mpflight.harness import attach_sitl
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = """QGC WPL 110
@@ -26,36 +25,33 @@ SHORT = """QGC WPL 110
 2\t0\t3\t16\t0\t0\t0\t0\t52.0767\t-0.6087\t920\t1
 3\t0\t2\t20\t0\t0\t0\t0\t0\t0\t0\t1
 """
-SIM_LIMIT_MS = 600_000
-WALL_GUARD_S = 300
+SIM_LIMIT_S = 600.0
 
 
 def test_gcs_uploads_and_starts_a_mission_and_every_item_is_reached(tmp_path):
     path = tmp_path / "short.waypoints"
     path.write_text(SHORT)
-    mission = load_mission(path)
-    client = GcsClient()
+    log = tmp_path / "sitl.mcap"
+    # no --gcs-target: the vehicle answers the GCS that speaks to the printed port
     proc = subprocess.Popen([sys.executable, "-m", "mpflight", "sitl", "--mission", str(path),
-                             "--gcs-target", f"127.0.0.1:{client.address[1]}",
-                             "--log", str(tmp_path / "sitl.mcap")],
+                             "--gcs-target", "none", "--log", str(log)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         assert line.startswith("SITL gcs="), line + proc.stderr.read()
-        port = int(line.split()[1].split("=")[1])
-        client.vehicle = ("127.0.0.1", port)
-        hb = client.wait_for("HEARTBEAT", 30.0)
-        assert hb is not None and hb.type == mavlink2.MAV_TYPE_FIXED_WING
-        assert hb.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
-        client.fly_mission(mission)
-        guard = time.monotonic() + WALL_GUARD_S
-        while client.mission_state != mavlink2.MISSION_STATE_COMPLETE:
-            client.poll(0.2)
-            assert client.last_time_ms < SIM_LIMIT_MS, f"not done after {SIM_LIMIT_MS / 1e3} s sim"
-            assert time.monotonic() < guard and proc.poll() is None
-        assert sorted(set(client.reached)) == [0, 1, 2]
-        assert client.seen.get("HOME_POSITION", 0) >= 1
-        assert client.seen.get("WIND_COV", 0) > 0 and client.seen.get("NAV_CONTROLLER_OUTPUT", 0) > 0
+        fields = dict(kv.split("=", 1) for kv in line.split()[1:])
+        assert Path(fields["log"]) == log
+        with attach_sitl(int(fields["gcs"]), log, process=proc) as gcs:
+            hb = gcs.wait_message("HEARTBEAT", timeout=5.0)
+            assert hb.type == mavlink2.MAV_TYPE_FIXED_WING
+            assert hb.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+            gcs.fly(path)
+            gcs.wait_mission_complete(timeout=SIM_LIMIT_S)
+            assert gcs.sim_time_s < SIM_LIMIT_S, "done within 600 s since the vehicle's boot"
+            seen = gcs.client.seen
+            assert sorted(set(gcs.client.reached)) == [0, 1, 2]
+            assert seen.get("HOME_POSITION", 0) >= 1
+            assert seen.get("WIND_COV", 0) > 0 and seen.get("NAV_CONTROLLER_OUTPUT", 0) > 0
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -63,8 +59,7 @@ def test_gcs_uploads_and_starts_a_mission_and_every_item_is_reached(tmp_path):
         finally:
             if proc.poll() is None:
                 proc.kill()
-        client.close()
     assert rc == 0
     from mcap.reader import make_reader
-    with open(tmp_path / "sitl.mcap", "rb") as f:
+    with open(log, "rb") as f:
         assert make_reader(f).get_summary() is not None, "the companion closed its log"
