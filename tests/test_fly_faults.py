@@ -1,12 +1,15 @@
-"""End to end through the fault proxies (issue 8, "Done when" items 1 and 2): ``mpflight fly
---link-faults`` puts a seeded fault-injecting proxy (mpflight.faults) on the bridge link and on
-the GCS link. Both runs fly for minutes of wall time, so they are ``slow``; the faults
-themselves are checked in tests/test_faults.py.
+"""End to end through the fault proxies (issue 8, "Done when" items 1 and 2): a seeded
+fault-injecting proxy (mpflight.faults) on the bridge link and on the GCS link. The lockstep run
+is ``mpflight fly --link-faults`` (the command must say how many frames were re-sent); the
+realtime run is on the harness (``sitl(realtime=True, link_faults=...)``), a GCS waiting in
+simulated time. Both fly for minutes of wall time, so they are ``slow``; the faults themselves
+are checked in tests/test_faults.py.
 """
 from __future__ import annotations
 
 import pytest
 
+from mpflight.harness import DEFAULT_MISSION
 from tests.fly_helpers import ROOT, fly
 
 pytestmark = pytest.mark.slow
@@ -40,12 +43,18 @@ def test_lockstep_with_5_percent_loss_completes_and_reports_resent_frames(tmp_pa
     assert f"bridge re-sent {resent} frames" in run.stdout
 
 
-def test_realtime_with_10_percent_loss_jitter_duplicates_and_reordering_completes(tmp_path):
-    run = fly(tmp_path, "realtime10", "--realtime", "--speedup", "3", "--link-faults",
-              "drop=0.1,jitter_ms=20,duplicate=0.01,reorder=0.01", "--fault-seed", "5")
-    assert run.returncode == 0, run.stderr[-3000:]
-    assert run.summary["completed"] and run.summary["waypoints_reached"] == 7
-    faults = _faults(run)
+def test_realtime_with_10_percent_loss_jitter_duplicates_and_reordering_completes(sitl):
+    from companion.metrics import flight_metrics
+
+    gcs = sitl(realtime=True, speedup=3.0, fault_seed=5,
+               link_faults="drop=0.1,jitter_ms=20,duplicate=0.01,reorder=0.01")
+    gcs.fly(DEFAULT_MISSION)
+    gcs.wait_mission_complete(timeout=600.0)          # about 210 s of flight
+    gcs.pair.stop()                                   # the companion closes its log
+    summary = flight_metrics(str(gcs.log), len(gcs.items))
+    assert summary["completed"] and summary["waypoints_reached"] == 7, summary
+    faults = gcs.faults.counters()
+    assert (faults["bridge"]["seed"], faults["gcs"]["seed"]) == (5, 6)
     for link in ("bridge", "gcs"):
         for direction in ("up", "down"):
             c = faults[link][direction]
