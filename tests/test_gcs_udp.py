@@ -1,14 +1,18 @@
-"""Real UDP: the demo vehicle server in its own process, a pymavlink GCS in this one.
+"""Real UDP: an unchanged pymavlink ``mavutil`` GCS in this process against the real vehicle
+(bridge and companion started by the harness's ``sitl`` fixture, over the home of MISSION_6).
 
-Waits are on messages (with generous wall-clock guards), never on sleeps.
+Every wait is on a message within ``WAIT_S`` of the simulated time the vehicle reports
+(``time_boot_ms``), with a wall-clock guard only against a hang; never on sleeps.
 """
 from __future__ import annotations
+
+import time
 
 import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink.mavutil loads)
 import pytest
 from pymavlink import mavutil
 
-from tests.gcs_fake import MISSION_6, M, demo_server
+from tests.gcs_fake import HOME, MISSION_6, M
 
 SECOND_MISSION = [
     (M.MAV_CMD_NAV_WAYPOINT, 3, 0, 25, 0, 0, 63.4500, 10.3000, 150.0),
@@ -16,26 +20,46 @@ SECOND_MISSION = [
     (M.MAV_CMD_DO_JUMP, 2, 0, 2, 0, 0, 0.0, 0.0, 0.0),
     (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 2, 0, 0, 0, 0, 0.0, 0.0, 0.0),
 ]
-WAIT = 5.0
+WAIT_S = 5.0           # simulated seconds for each answer
+WALL_GUARD_S = 60.0
+
+
+def _scenario(tmp_path):
+    """MISSION_6's home and first waypoint as a mission file: the vehicle starts over home."""
+    cmd, frame, *_, lat, lon, alt = MISSION_6[0]
+    path = tmp_path / "home.waypoints"
+    path.write_text("QGC WPL 110\n"
+                    f"0\t1\t0\t16\t0\t0\t0\t0\t{HOME[0]}\t{HOME[1]}\t{HOME[2]}\t1\n"
+                    f"1\t0\t{frame}\t{cmd}\t0\t0\t0\t0\t{lat}\t{lon}\t{alt}\t1\n")
+    return path
 
 
 @pytest.fixture
-def vehicle():
-    with demo_server() as gcs_port:
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
-                                          source_component=190)
-        try:
-            yield conn
-        finally:
-            conn.close()
+def vehicle(sitl, tmp_path):
+    gcs = sitl(_scenario(tmp_path), controller="pid", estimator="none")
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs.pair.gcs_port}",
+                                      source_system=255, source_component=190)
+    try:
+        conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # heard
+        yield conn
+    finally:
+        conn.close()
 
 
 def _recv(conn, kinds, condition=lambda m: True):
+    """The first message of a type in ``kinds`` for which ``condition`` holds, within WAIT_S of
+    simulated time (counted from the first time stamp received in this wait)."""
+    start_ms, wall0 = None, time.monotonic()
     while True:
-        msg = conn.recv_match(type=kinds, blocking=True, timeout=WAIT)
-        assert msg is not None, f"no {kinds} within {WAIT} s"
-        if condition(msg):
-            return msg
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is not None:
+            if msg.get_type() in kinds and condition(msg):
+                return msg
+            t = getattr(msg, "time_boot_ms", None)
+            if t is not None:
+                start_ms = t if start_ms is None else start_ms
+                assert t - start_ms <= WAIT_S * 1000, f"no {kinds} within {WAIT_S} s simulated"
+        assert time.monotonic() - wall0 < WALL_GUARD_S, f"no {kinds}: wall-clock guard"
 
 
 def _upload(conn, specs, legacy):
@@ -73,8 +97,8 @@ def _command(conn, command, *params):
 
 def test_pymavlink_gcs_uploads_downloads_sets_param_arms_and_starts(vehicle):
     conn = vehicle
-    hb = conn.wait_heartbeat(timeout=WAIT)
-    assert hb is not None and hb.type == M.MAV_TYPE_FIXED_WING
+    hb = _recv(conn, ["HEARTBEAT"], lambda m: m.get_srcSystem() == 1)
+    assert hb.type == M.MAV_TYPE_FIXED_WING
     assert conn.target_system == 1 and hb.get_srcComponent() == 1
 
     assert _upload(conn, MISSION_6, legacy=False) == M.MAV_MISSION_ACCEPTED
