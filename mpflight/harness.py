@@ -373,8 +373,8 @@ class _Running:
 
 @contextlib.contextmanager
 def attach_sitl(gcs_port: int, log: str | Path | None = None, *,
-                signing_key: bytes | str | Path | None = None, process=None,
-                home_mission=None) -> Iterator[SitlGcs]:
+                signing_key: bytes | str | Path | None = None,
+                process=None) -> Iterator[SitlGcs]:
     """A :class:`SitlGcs` for a vehicle that is already running, e.g. ``mpflight sitl`` (it
     prints ``SITL gcs=<port> log=<path>``): its GCS UDP port on 127.0.0.1 and its log (named
     in failure messages). ``process`` (a ``subprocess.Popen``), when given, is watched: a wait
@@ -384,8 +384,7 @@ def attach_sitl(gcs_port: int, log: str | Path | None = None, *,
     from mpflight.gcs_client import GcsClient
 
     client = GcsClient(vehicle=("127.0.0.1", int(gcs_port)), signing_key=_key(signing_key))
-    gcs = SitlGcs(client, _Running(int(gcs_port), process), Path(log or "(log unknown)"),
-                  home_mission)
+    gcs = SitlGcs(client, _Running(int(gcs_port), process), Path(log or "(log unknown)"), None)
     try:
         gcs.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT")
         yield gcs
