@@ -271,7 +271,8 @@ class SitlGcs:
         """A second ground station (its own socket and :class:`GcsClient`, system 255) on the
         same vehicle, e.g. one without the signing key. ``signing_key``: the 32-byte key, a
         key file, or None (unsigned). The vehicle answers it once it has sent its first
-        HEARTBEAT (on its first wait). Closed with this one."""
+        HEARTBEAT (on its first wait). Closed with this one. Not with ``link_faults``: the GCS
+        link's proxy forwards telemetry to one GCS, the last that sent."""
         from mpflight.gcs_client import GcsClient
 
         other = SitlGcs(GcsClient(vehicle=self.client.vehicle, signing_key=_key(signing_key)),
@@ -301,7 +302,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
                controller: str = "mpc", signing_key: str | Path | None = None,
                realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
                fault_seed: int = 1) -> Iterator[SitlGcs]:
-    """Start a lockstep pair and yield its :class:`SitlGcs`; stops both processes on any exit.
+    """Start a pair (lockstep unless ``realtime``) and yield its :class:`SitlGcs`; stops both
+    processes (and the fault proxies) on any exit.
 
     ``scenario``: the mission file whose home and first waypoint set the start (over home, at the
     first waypoint's altitude, heading for it, at its cruise speed: ``mpflight sitl --mission``);
