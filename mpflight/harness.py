@@ -39,6 +39,8 @@ WALL_CAP_BASE_S = 60.0
 WALL_CAP_PER_SIM_S = 5.0
 #: the default timeout of a wait, simulation seconds
 SIM_SECONDS = 120.0
+#: attach_sitl's wait for the first HEARTBEAT (sent at 1 Hz), simulation seconds
+ATTACH_HEARTBEAT_S = 10.0
 
 
 class SitlTimeout(AssertionError):
@@ -380,15 +382,16 @@ def attach_sitl(gcs_port: int, log: str | Path | None = None, *,
     """A :class:`SitlGcs` for a vehicle that is already running, e.g. ``mpflight sitl`` (it
     prints ``SITL gcs=<port> log=<path>``): its GCS UDP port on 127.0.0.1 and its log (named
     in failure messages). ``process`` (a ``subprocess.Popen``), when given, is watched: a wait
-    raises :class:`SitlError` once it has ended. Yields after the first HEARTBEAT (the vehicle
-    answers any GCS that speaks, so no ``--gcs-target`` is needed); closes only its socket.
+    raises :class:`SitlError` once it has ended. Yields after the first HEARTBEAT (within
+    ``ATTACH_HEARTBEAT_S`` simulated seconds; the vehicle answers any GCS that speaks, so no
+    ``--gcs-target`` is needed); closes only its socket.
     Waits count simulated time from the first time stamp this GCS receives."""
     from mpflight.gcs_client import GcsClient
 
     client = GcsClient(vehicle=("127.0.0.1", int(gcs_port)), signing_key=_key(signing_key))
     gcs = SitlGcs(client, _Running(int(gcs_port), process), Path(log or "(log unknown)"), None)
     try:
-        gcs.wait_message("HEARTBEAT", timeout=30.0, what="first HEARTBEAT")
+        gcs.wait_message("HEARTBEAT", timeout=ATTACH_HEARTBEAT_S, what="first HEARTBEAT")
         yield gcs
     finally:
         gcs.close()

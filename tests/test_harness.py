@@ -52,13 +52,13 @@ def test_unmet_altitude_times_out_in_simulation_time_naming_the_log(tmp_path):
 
 def test_attached_gcs_counts_sim_time_from_the_first_time_stamp_it_sees(sitl):
     owner = sitl(seed=6, controller="pid", estimator="none")
-    # longer than attach_sitl's 30 s wait for the first HEARTBEAT
-    owner.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= 35_000, timeout=40)
+    # longer than attach_sitl's 10 s wait for the first HEARTBEAT
+    owner.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= 15_000, timeout=20)
     companion = owner.pair.companion.proc
     with attach_sitl(owner.pair.gcs_port, owner.log, process=companion) as late:
-        # the vehicle has flown 35 s: a 3 s wait for the next HEARTBEAT (1 Hz) is still met
+        # the vehicle has flown 15 s: a 3 s wait for the next HEARTBEAT (1 Hz) is still met
         late.wait_message("HEARTBEAT", timeout=3.0)
-        assert late.sim_time_s >= 35.0
+        assert late.sim_time_s >= 15.0
         sim0 = late.sim_time_s
         with pytest.raises(SitlTimeout) as failure:
             late.wait_altitude(5000.0, tol=1.0, timeout=2.0)
