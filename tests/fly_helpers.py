@@ -55,8 +55,10 @@ def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
     with start_sitl(wind=wind, seed=seed, log=tmp / "k.mcap") as gcs:
         if start_mission:
             gcs.fly(DEFAULT_MISSION)
+        # the wait counts from the first time stamp (>= 0): kill_after_ms needs at most that
+        # long, plus a margin for the stream's period
         gcs.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= kill_after_ms,
-                         timeout=kill_after_ms / 1000.0, what="the flight got going")
+                         timeout=kill_after_ms / 1000.0 + 5.0, what="the flight got going")
         seen_ms = int(gcs.sim_time_s * 1000.0)
         t_seen = time.monotonic()
         while time.monotonic() - t_seen < 1.5:     # wall time: the logger's flush period
