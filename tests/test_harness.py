@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mpflight.harness import DEFAULT_MISSION, SitlError, SitlTimeout, attach_sitl, start_sitl
+from mpflight.harness import DEFAULT_MISSION, SitlTimeout, start_sitl
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN_TIMEOUT_S = 300
@@ -48,25 +48,6 @@ def test_unmet_altitude_times_out_in_simulation_time_naming_the_log(tmp_path):
     assert 15.0 <= waited <= 16.0, waited
     assert "15 s of simulation time" in text and str(log) in text
     assert log.exists() and log.stat().st_size > 0
-
-
-def test_attached_gcs_counts_sim_time_from_the_first_time_stamp_it_sees(sitl):
-    owner = sitl(seed=6, controller="pid", estimator="none")
-    # longer than attach_sitl's 10 s wait for the first HEARTBEAT
-    owner.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= 15_000, timeout=20)
-    companion = owner.pair.companion.proc
-    with attach_sitl(owner.pair.gcs_port, owner.log, process=companion) as late:
-        # the vehicle has flown 15 s: a 3 s wait for the next HEARTBEAT (1 Hz) is still met
-        late.wait_message("HEARTBEAT", timeout=3.0)
-        assert late.sim_time_s >= 15.0
-        sim0 = late.sim_time_s
-        with pytest.raises(SitlTimeout) as failure:
-            late.wait_altitude(5000.0, tol=1.0, timeout=2.0)
-        assert 2.0 <= late.sim_time_s - sim0 <= 3.0, late.sim_time_s - sim0
-        assert str(owner.log) in str(failure.value)
-        owner.pair.stop()
-        with pytest.raises(SitlError, match="a process ended"):    # the watched process
-            late.wait_message("HEARTBEAT", lambda m: False, timeout=5.0)
 
 
 FAILING_TEST = '''

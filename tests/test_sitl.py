@@ -6,6 +6,8 @@ every item reached.
 mission (two waypoints and RTL) is uploaded with the mission protocol (home set first), started
 with MISSION_START, and MISSION_ITEM_REACHED must arrive for items 0, 1, 2, followed by
 MISSION_CURRENT with state COMPLETE within 600 s of the simulation time the vehicle reports.
+A second GCS attached after the flight (the vehicle has flown longer than attach_sitl's first
+wait) counts its waits from the first time stamp it sees, and notices when the process ends.
 """
 from __future__ import annotations
 
@@ -14,9 +16,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mpflight.harness import attach_sitl
+from mpflight.harness import ATTACH_HEARTBEAT_S, SitlError, SitlTimeout, attach_sitl
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = """QGC WPL 110
@@ -52,6 +55,13 @@ def test_gcs_uploads_and_starts_a_mission_and_every_item_is_reached(tmp_path):
             assert sorted(set(gcs.client.reached)) == [0, 1, 2]
             assert seen.get("HOME_POSITION", 0) >= 1
             assert seen.get("WIND_COV", 0) > 0 and seen.get("NAV_CONTROLLER_OUTPUT", 0) > 0
+            flown = gcs.sim_time_s
+        assert flown > ATTACH_HEARTBEAT_S + 10.0
+        with attach_sitl(int(fields["gcs"]), log, process=proc) as late:
+            _late_gcs_checks(late, flown, log)
+            proc.send_signal(signal.SIGTERM)
+            with pytest.raises(SitlError, match="a process ended"):
+                late.wait_message("HEARTBEAT", lambda m: False, timeout=5.0)
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -63,3 +73,15 @@ def test_gcs_uploads_and_starts_a_mission_and_every_item_is_reached(tmp_path):
     from mcap.reader import make_reader
     with open(log, "rb") as f:
         assert make_reader(f).get_summary() is not None, "the companion closed its log"
+
+
+def _late_gcs_checks(late, flown_s: float, log: Path) -> None:
+    """A 3 s wait for the next HEARTBEAT (1 Hz) is met although the vehicle's clock is far past
+    3 s; an unmet 2 s wait ends after 2-3 s of simulated time, naming the log."""
+    late.wait_message("HEARTBEAT", timeout=3.0)
+    assert late.sim_time_s >= flown_s
+    sim0 = late.sim_time_s
+    with pytest.raises(SitlTimeout) as failure:
+        late.wait_altitude(5000.0, tol=1.0, timeout=2.0)
+    assert 2.0 <= late.sim_time_s - sim0 <= 3.0, late.sim_time_s - sim0
+    assert str(log) in str(failure.value)
