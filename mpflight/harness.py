@@ -303,7 +303,7 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
                log: str | Path | None = None, estimator: str = "mhe",
                controller: str = "mpc", signing_key: str | Path | None = None,
                realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
-               fault_seed: int = 1) -> Iterator[SitlGcs]:
+               fault_seed: int = 1, home_item: bool = False) -> Iterator[SitlGcs]:
     """Start a pair (lockstep unless ``realtime``) and yield its :class:`SitlGcs`; stops both
     processes (and the fault proxies) on any exit.
 
@@ -321,6 +321,7 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     ``link_faults``: a fault spec (``"drop=0.1,jitter_ms=20"``, :func:`mpflight.faults.parse_spec`)
     applied by a seeded proxy on the bridge link (seed ``fault_seed``) and one on the GCS link
     (``fault_seed + 1``), as ``mpflight fly --link-faults``; see :attr:`SitlGcs.faults`.
+    ``home_item``: ArduPilot's mission numbering towards the GCS (``mpflight sitl --home-item``).
     """
     from mpflight.fly import companion_args, prepare, route_through
     from mpflight.gcs_client import GcsClient
@@ -330,7 +331,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed, realtime=realtime,
                               speedup=speedup, estimator=estimator, controller=controller,
                               log=None if log is None else str(log),
-                              signing_key=None if signing_key is None else str(signing_key))
+                              signing_key=None if signing_key is None else str(signing_key),
+                              home_item=home_item)
     home_mission, _, _, log_path, scenario_text = prepare(args, scenario_path)
     faults = None
     if link_faults:
