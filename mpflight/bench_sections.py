@@ -12,7 +12,6 @@ import importlib.util
 import io
 import os
 import platform
-import sys
 import tempfile
 import time
 from datetime import datetime, timezone
