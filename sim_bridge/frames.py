@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
-
 from sim_bridge.mavlink_io import MavlinkLink, mavlink2
 from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import GnssFix, SensorSuite, isa_density
