@@ -32,9 +32,16 @@ def fly(tmp: Path, name: str, *options: str, mission: Path | None = DEFAULT_MISS
 
 
 def actuator_frames(log: Path) -> list[bytes]:
-    """The raw HIL_ACTUATOR_CONTROLS frames the companion sent to the bridge, in order."""
+    """The raw HIL_ACTUATOR_CONTROLS frames the companion sent to the bridge, in order, one per
+    sensor frame: the answer to a re-sent frame (the same bytes again, sent when a wall-clock
+    lockstep timeout made the bridge re-send its HIL_SENSOR) is left out, since how many
+    re-sends a run sees depends on the machine's load, not on the flight."""
     from companion.logread import open_log
-    return [raw for _, peer, raw in open_log(log).mavlink_frames("out") if peer == "bridge"]
+    frames: list[bytes] = []
+    for _, peer, raw in open_log(log).mavlink_frames("out"):
+        if peer == "bridge" and (not frames or raw != frames[-1]):
+            frames.append(raw)
+    return frames
 
 
 def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
