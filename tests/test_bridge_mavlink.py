@@ -240,7 +240,8 @@ def test_five_percent_lost_answers_are_resent_and_never_deadlock(trim_controls):
 
 def test_dead_companion_engages_the_failsafe_which_levels_then_circles(tmp_path, trim_controls):
     sc = tmp_path / "fs.toml"
-    sc.write_text("[failsafe]\nlevel_s = 2.0\ncircle_bank_deg = 20.0\n[lockstep]\nspeedup = 20.0\n")
+    sc.write_text("[failsafe]\nlevel_s = 2.0\ncircle_bank_deg = 20.0\n[lockstep]\nspeedup = 20.0\n"
+                  "resends = 3\n")
     client = LockstepClient(trim_controls, stop_answering_at=frame_time_us(240, FS),
                             keep=("HIL_STATE_QUATERNION", "STATUSTEXT"))
     with _bridge(client, str(sc), "--duration", "14", timeout="0.25") as run:
@@ -301,7 +302,7 @@ def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim
     import time
 
     sc = tmp_path / "restart.toml"
-    sc.write_text("[lockstep]\nspeedup = 4.0\n")
+    sc.write_text("[lockstep]\nspeedup = 4.0\nresends = 3\n")
     first = LockstepClient(trim_controls)
     port = first.port
     with _bridge(first, str(sc), "--duration", "12", timeout="0.25") as run:
