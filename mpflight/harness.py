@@ -453,8 +453,11 @@ def sitl(request: pytest.FixtureRequest, tmp_path: Path):
     with contextlib.ExitStack() as stack:
         def factory(scenario=None, **kwargs) -> SitlGcs:
             kwargs.setdefault("log", tmp_path / f"sitl-{len(logs)}.mcap")
-            logs.append(Path(kwargs["log"]))
-            return stack.enter_context(start_sitl(scenario, **kwargs))
+            n = len(logs)
+            logs.append([Path(kwargs["log"])])      # named even if the start fails
+            gcs = stack.enter_context(start_sitl(scenario, **kwargs))
+            logs[n] = gcs.logs                       # the live list: restarts add theirs
+            return gcs
         yield factory
 
 
@@ -463,6 +466,6 @@ def pytest_runtest_makereport(item: pytest.Item, call):
     """On a failure, add a report section naming the MCAP logs of the pairs the test started."""
     outcome = yield
     report = outcome.get_result()
-    logs = item.stash.get(_LOGS, [])
+    logs = [p for pair_logs in item.stash.get(_LOGS, []) for p in pair_logs]
     if report.failed and logs:
         report.sections.append(("mpflight SITL logs (kept)", "\n".join(str(p) for p in logs)))
