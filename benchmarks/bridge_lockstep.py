@@ -109,7 +109,8 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     from sim_bridge.bridge import start_vehicle
     from sim_bridge.frames import FrameEncoder
     from sim_bridge.lockstep_client import LockstepClient, hil_sensor_frames
-    from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode, mavlink2
+    from contract.framing import decode_plain_v2
+    from sim_bridge.mavlink_io import MavlinkLink, encode, mavlink2
     from sim_bridge.scenario import Scenario
 
     class Keep(MavlinkLink):
@@ -138,8 +139,9 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
         return encode(mavlink2.MAVLink_hil_actuator_controls_message(
             m.time_usec, client.controls, 128, 1), client.mav)
     answers = [answer(m) for m in sensors]
-    commands = [decode_actuator_controls(a).controls[:4] for a in answers]
-    t["answer decode"] = _cpu_us(decode_actuator_controls, answers)
+    decoder = mavlink2.MAVLink(None)
+    commands = [decode_plain_v2(decoder, a)[0].controls[:4] for a in answers]
+    t["answer decode"] = _cpu_us(lambda a: decode_plain_v2(decoder, a), answers)
     t["set controls"] = _cpu_us(fdm.set_controls, commands)
     t["physics step"] = _cpu_us(lambda k: fdm.step(), ks)
     t["client: HIL_SENSOR decode"] = _cpu_us(

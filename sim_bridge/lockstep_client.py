@@ -20,6 +20,7 @@ from collections import defaultdict
 from typing import Callable, Sequence
 
 import contract.mavlink as contract
+from contract.framing import split_plain_v2
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_bridge.mavlink_io import encode
 
@@ -29,19 +30,13 @@ _HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
 
 
 def hil_sensor_frames(data: bytes) -> list[bytes] | None:
-    """The HIL_SENSOR frames of a datagram of MAVLink 2 frames (others skipped by length), or
-    None if the datagram is not exactly a sequence of MAVLink 2 frames."""
-    out, i, n = [], 0, len(data)
-    while i < n:
-        if data[i] != 253 or i + 12 > n:
-            return None
-        end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-        if end > n:
-            return None
-        if data[i + 7] == _HIL_SENSOR_ID and not data[i + 8] and not data[i + 9]:
-            out.append(data[i:end])
-        i = end
-    return out
+    """The HIL_SENSOR frames of a datagram of plain MAVLink 2 frames (the others skipped by
+    their id bytes, not decoded), or None if the datagram is not exactly such a sequence
+    (:func:`contract.framing.split_plain_v2`)."""
+    frames = split_plain_v2(data)
+    if frames is None:
+        return None
+    return [f for f in frames if f[7] == _HIL_SENSOR_ID and not f[8] and not f[9]]
 
 
 class LockstepClient:

@@ -9,9 +9,10 @@ an id this dialect does not know count as ``unknown``; both are dropped, never r
 Speed (the lockstep loop exchanges one datagram each way per physics frame): messages are framed
 by :func:`encode`, which gives exactly the bytes of pymavlink's ``msg.pack(mav)`` (its message
 classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC) without pymavlink's per-call
-header object and buffer copies, about 5x faster. A datagram that is exactly one unsigned
-HIL_ACTUATOR_CONTROLS (every lockstep answer) is checked and decoded directly
-(:func:`decode_actuator_controls`); every other datagram goes through pymavlink's parser.
+header object and buffer copies, about 5x faster. A datagram of plain MAVLink 2 frames (every
+lockstep answer) is cut by length and decoded frame by frame with pymavlink's ``decode``
+(:func:`contract.framing.decode_plain_v2`, as the companion does); any other datagram goes
+through pymavlink's byte parser.
 """
 from __future__ import annotations
 
@@ -23,19 +24,16 @@ from dataclasses import dataclass, fields
 from typing import Callable
 
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
+from contract.framing import decode_plain_v2
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values",
-           "decode_actuator_controls"]
+__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values"]
 
 _MAGIC_V2 = 253
 _HEADER = struct.Struct("<BBBBBBBHB")   # magic, len, incompat, compat, seq, sys, comp, id (24 bit)
 _CRC = struct.Struct("<H")
-_ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
-_ACTUATORS_EXTRA = bytes([_ACTUATORS.crc_extra])
-_ACTUATORS_SIZE = _ACTUATORS.unpacker.size
 
 
 def _payload_values(cls: type) -> Callable[[mavlink2.MAVLink_message], tuple] | None:
@@ -97,27 +95,6 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
     return head[:1] + body + _CRC.pack(mcrf4xx(body + bytes((cls.crc_extra,)), 0xFFFF))
 
 
-def decode_actuator_controls(data: bytes) -> mavlink2.MAVLink_message | None:
-    """``data`` decoded if it is exactly one valid unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS
-    frame (length and CRC checked, truncated zeros restored), else None (let the parser judge)."""
-    n = len(data)
-    if (n < 13 or data[0] != _MAGIC_V2 or data[2] != 0 or data[1] + 12 != n
-            or data[7] != _ACTUATORS.id or data[8] or data[9]):
-        return None
-    if mcrf4xx(data[1:-2] + _ACTUATORS_EXTRA, 0xFFFF) != _CRC.unpack_from(data, n - 2)[0]:
-        return None
-    payload = data[10:10 + _ACTUATORS_SIZE]      # longer: extensions this dialect lacks
-    v = _ACTUATORS.unpacker.unpack(payload + bytes(_ACTUATORS_SIZE - len(payload)))
-    m = _ACTUATORS(v[0], list(v[2:18]), v[18], v[1])
-    # what pymavlink's decode records besides the fields
-    m._msgbuf = bytearray(data)
-    m._payload = m._msgbuf[6:-2]
-    m._crc = _CRC.unpack_from(data, n - 2)[0]
-    m._header = mavlink2.MAVLink_header(_ACTUATORS.id, 0, data[3], data[1], data[4], data[5],
-                                        data[6])
-    return m
-
-
 @dataclass
 class LinkCounters:
     """What the link saw; reported at exit and (capped to 16 bits) in SYS_STATUS."""
@@ -148,6 +125,7 @@ class MavlinkLink:
         self.counters = LinkCounters()
         self.sensors = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_SENSORS)
         self.truth = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_TRUTH)
+        self._decoder = mavlink2.MAVLink(None)   # decodes whole frames (keeps no stream state)
         self._queued: list[bytes] = []
 
     @property
@@ -203,11 +181,8 @@ class MavlinkLink:
         self.counters.rx_datagrams += 1
         if self.target is None:
             self.target = peer
-        m = decode_actuator_controls(data)
-        if m is not None:
-            self.counters.rx_messages += 1
-            return [m]
-        return self._parse(data)
+        msgs = decode_plain_v2(self._decoder, data)
+        return self._parse(data) if msgs is None else self._keep_valid(msgs)
 
     def _recv(self) -> tuple[bytes, tuple[str, int]] | None:
         """One queued datagram and its sender, or None (nothing queued, or an ICMP error)."""
@@ -227,6 +202,12 @@ class MavlinkLink:
         except Exception:  # pymavlink raises on some corruptions despite robust_parsing
             self.counters.malformed += 1
             return []
+        if parser.buf_len() > 0:  # a truncated frame left over
+            self.counters.malformed += 1
+        return self._keep_valid(msgs)
+
+    def _keep_valid(self, msgs: list[mavlink2.MAVLink_message]) -> list[mavlink2.MAVLink_message]:
+        """The valid, known messages; the others counted (``unknown``, ``malformed``)."""
         good = []
         for m in msgs:
             if isinstance(m, mavlink2.MAVLink_unknown):
@@ -235,7 +216,5 @@ class MavlinkLink:
                 self.counters.malformed += 1
             else:
                 good.append(m)
-        if parser.buf_len() > 0:  # a truncated frame left over
-            self.counters.malformed += 1
         self.counters.rx_messages += len(good)
         return good

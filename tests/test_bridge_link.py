@@ -15,7 +15,8 @@ from hypothesis import given, settings, strategies as st
 
 import contract.mavlink as contract
 from pymavlink.dialects.v20 import common as mavlink2
-from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, encode, encode_values
+from contract.framing import decode_plain_v2
+from sim_bridge.mavlink_io import MavlinkLink, encode, encode_values
 
 # the messages the bridge sends, with a generator of random field values for each
 _U8, _U16, _I16 = (0, 255), (0, 65535), (-32768, 32767)
@@ -168,7 +169,7 @@ def test_received_answers_and_corruptions_are_what_pymavlink_makes_of_them(pair)
             assert len(got) == len(want), data.hex()
             for a, b in zip(got, want):
                 _same(a, b)
-            fast += decode_actuator_controls(data) is not None
+            fast += decode_plain_v2(mavlink2.MAVLink(None), data) is not None
     assert fast >= 150                            # the unchanged answers took the fast path
 
 

@@ -127,7 +127,7 @@ def test_plain_datagrams_decode_as_pymavlink_parses_them_and_bad_ones_fall_back(
     """Datagrams of whole unsigned MAVLink 2 frames take the frame-by-frame fast path; the
     result must equal pymavlink's byte parser's, and a bad frame anywhere must be classified
     by that parser exactly as before (the good frames around it kept)."""
-    from companion.link.endpoint import split_plain_v2
+    from contract.framing import split_plain_v2
 
     mav = make_mav(1, 200)
     frames = [pack(mav, mav.heartbeat_encode(6, 8, 0, 0, 0)),

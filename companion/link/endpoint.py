@@ -16,6 +16,7 @@ import socket
 from collections import Counter
 from typing import NamedTuple
 
+from contract.framing import decode_plain_v2
 from contract.mavlink import DEFAULT_GCS_PORT, LOOPBACK
 from companion.link.wire import Message, make_mav, mavlink2
 
@@ -32,30 +33,6 @@ class Received(NamedTuple):
     raw: bytes
     msg: Message
     addr: Address
-
-
-#: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
-_V2_OVERHEAD = mavlink2.HEADER_LEN_V2 + 2
-
-
-def split_plain_v2(data: bytes) -> list[bytes] | None:
-    """``data`` cut into its frames if it is nothing but whole, unsigned MAVLink 2 frames
-    (magic 0xFD, incompat_flags 0, lengths adding up exactly); else None.
-
-    The common case of a datagram from the bridge or a GCS. It only cuts: the frames are still
-    decoded (CRC checked) by pymavlink, and anything else takes pymavlink's byte parser.
-    """
-    frames = []
-    i, n = 0, len(data)
-    while i < n:
-        if n - i < _V2_OVERHEAD or data[i] != mavlink2.PROTOCOL_MARKER_V2 or data[i + 2]:
-            return None
-        end = i + data[i + 1] + _V2_OVERHEAD
-        if end > n:
-            return None
-        frames.append(data[i:end])
-        i = end
-    return frames
 
 
 def _classify(bad: Message) -> str:
@@ -95,7 +72,7 @@ class Parser:
                 setup_signing(mav, self._key, sign_outgoing=False)
         self.counters["datagrams"] += 1
         self.counters["bytes"] += len(data)
-        msgs = self._decode_plain(mav, data) if self._key is None else None
+        msgs = decode_plain_v2(mav, data) if self._key is None else None
         if msgs is None:
             msgs = self._parse_bytes(mav, data)
         out = []
@@ -112,23 +89,6 @@ class Parser:
                     self._count_signature(msg)
                 out.append(Received(bytes(msg.get_msgbuf()), msg, addr))
         return out
-
-    @staticmethod
-    def _decode_plain(mav: mavlink2.MAVLink, data: bytes) -> list[Message] | None:
-        """Fast path: decode a datagram of plain MAVLink 2 frames frame by frame with
-        ``mav.decode`` (what pymavlink's parser calls once it has cut a frame out). None when
-        the datagram is anything else or a frame fails to decode: the byte parser then takes the
-        whole datagram, so garbage is counted exactly as before."""
-        frames = split_plain_v2(data)
-        if frames is None:
-            return None
-        try:
-            msgs = [mav.decode(bytearray(frame)) for frame in frames]
-        except Exception:  # noqa: BLE001 - bad CRC etc.: let the byte parser classify it
-            return None
-        mav.total_bytes_received += len(data)
-        mav.total_packets_received += len(msgs)
-        return msgs
 
     def _parse_bytes(self, mav: mavlink2.MAVLink, data: bytes) -> list[Message]:
         """pymavlink's robust byte parser over one datagram, then its stream state reset."""
