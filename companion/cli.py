@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from contract.mavlink import DEFAULT_COMPANION_PORT, DEFAULT_GCS_PORT, LOOPBACK, parse_address
+from contract.wait import DEFAULT_SPIN_S
 
 CONTROLLERS = ("mpc", "pid")
 ESTIMATORS = ("mhe", "kf", "none")
@@ -55,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-state", action="store_true", help="keep no vehicle state on disk")
     parser.add_argument("--bridge-timeout", type=float, default=2.0, metavar="S",
                         help="wall seconds without a sensor frame before the bridge counts as lost (default %(default)s)")
+    parser.add_argument("--lockstep-spin", type=float, default=DEFAULT_SPIN_S, metavar="S",
+                        help="first part of each wait for a frame spent polling instead of "
+                             "sleeping, wall s (default %(default)s; 0: sleep at once)")
     parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                         help="extra run metadata for the log (repeatable), e.g. seed=3 wind=6@270")
 
@@ -213,6 +217,9 @@ def run(args: argparse.Namespace) -> int:
         if not args.bridge_timeout > 0:
             raise ValueError(f"--bridge-timeout must be a positive number of seconds, got "
                              f"{args.bridge_timeout}")
+        if not 0.0 <= args.lockstep_spin <= 0.1:
+            raise ValueError(f"--lockstep-spin must be between 0 and 0.1 s, got "
+                             f"{args.lockstep_spin}")
         core, log = build(args)
     except (MissionFileError, ValueError, OSError) as exc:
         print(f"mpflight companion: {exc}", file=sys.stderr)
@@ -230,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
     announce(bridge_ep.address[1], gcs_ep.address[1], log.path if log else None)
     try:
         result = run_loop(core, bridge_ep, gcs_ep, log, args.duration, stop,
-                          bridge_timeout_s=args.bridge_timeout)
+                          bridge_timeout_s=args.bridge_timeout, spin_s=args.lockstep_spin)
     finally:
         core.close_store()
         if log is not None:

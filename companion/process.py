@@ -26,6 +26,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from contract.wait import DEFAULT_SPIN_S, wait_readable
+
 IDLE_FLUSH_S = 1.0
 
 
@@ -67,11 +69,16 @@ class BridgeWatch:
 
 def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
              duration_s: float | None = None, stop: list | None = None,
-             bridge_timeout_s: float = 2.0) -> ProcessResult:
+             bridge_timeout_s: float = 2.0, spin_s: float = DEFAULT_SPIN_S) -> ProcessResult:
     """Serve both endpoints until ``stop`` is non-empty or ``duration_s`` of sim time passed;
-    a bridge silent for ``bridge_timeout_s`` wall seconds is reported lost (:class:`BridgeWatch`)."""
+    a bridge silent for ``bridge_timeout_s`` wall seconds is reported lost (:class:`BridgeWatch`).
+    Each wait spins its first ``spin_s`` (:func:`contract.wait.wait_readable`: in lockstep the
+    bridge's next frame usually comes within it)."""
     stop = stop if stop is not None else []
     endpoints = {"bridge": bridge_ep, "gcs": gcs_ep}
+    poller = select.poll()
+    for ep in (bridge_ep, gcs_ep):
+        poller.register(ep.fileno(), select.POLLIN)
     drain = getattr(log, "drain", None)
     inbound = outbound = 0
     wall0 = time.perf_counter()
@@ -79,9 +86,11 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
     watch = BridgeWatch(core, bridge_timeout_s)
     while not stop:
         try:
-            ready, _, _ = select.select([bridge_ep, gcs_ep], [], [], 0.2)
+            events = wait_readable(poller, 0.2, spin_s)
         except InterruptedError:
             continue
+        fds = {fd for fd, _ in events}
+        ready = [ep for ep in (bridge_ep, gcs_ep) if ep.fileno() in fds]   # bridge first
         if bridge_ep not in ready:    # frames waiting: the bridge is there (we were slow)
             for to, frame in watch.poll(time.monotonic()):
                 endpoints[to].send(frame)

@@ -123,6 +123,8 @@ def companion_args(args: argparse.Namespace, mission_path: Path, mission, log_pa
         out.append("--no-wind-in-mpc")
     if getattr(args, "home_item", False):
         out.append("--home-item")
+    if args.realtime:     # frames come a wall-clock slot apart: nothing to spin for
+        out += ["--lockstep-spin", "0"]
     return out + (["--hold-until-start"] if hold else [])
 
 

@@ -235,7 +235,8 @@ class Bridge:
         deadline = time.perf_counter() + ls.connect_timeout_s
         t_us = frame_time_us(0, self.fs)
         while True:
-            if self._wait_for(t_us, min(deadline, time.perf_counter() + ls.timeout_s)):
+            if self._wait_for(t_us, min(deadline, time.perf_counter() + ls.timeout_s),
+                              spin_s=ls.spin_s):
                 return
             if self.stop_requested:
                 return
@@ -250,7 +251,7 @@ class Bridge:
         ls = self.sc.lockstep
         t_us = frame_time_us(k, self.fs)
         for attempt in range(ls.resends + 1):
-            if self._wait_for(t_us, time.perf_counter() + ls.timeout_s):
+            if self._wait_for(t_us, time.perf_counter() + ls.timeout_s, spin_s=ls.spin_s):
                 return True
             if attempt < ls.resends:
                 self.link.send_raw(sensor_bytes)
@@ -282,15 +283,16 @@ class Bridge:
             self._lost_since = None
 
     def _wait_for(self, t_us: int, deadline: float, any_frame: bool = False,
-                  until_deadline: bool = False) -> bool:
+                  until_deadline: bool = False, spin_s: float = 0.0) -> bool:
         """Receive until ``deadline`` (wall clock); True if a command was taken for frame ``t_us``.
 
         Only an answer echoing ``t_us`` counts, unless ``any_frame``; returns at the first one
-        unless ``until_deadline`` (realtime: the latest command received wins).
+        unless ``until_deadline`` (realtime: the latest command received wins). Lockstep waits
+        spin their first ``spin_s`` (:mod:`contract.wait`); paced ones sleep.
         """
         took = False
         while True:
-            for m in self.link.receive(deadline - time.perf_counter()):
+            for m in self.link.receive(deadline - time.perf_counter(), spin_s):
                 if m.get_type() != "HIL_ACTUATOR_CONTROLS":
                     self.counters.ignored_messages += 1
                     continue

@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="realtime speed-up factor, fractional allowed (default 1)")
     parser.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
                         help="wall-clock wait for each frame's answer before re-sending (default 0.1)")
+    parser.add_argument("--lockstep-spin", type=float, default=None, metavar="S",
+                        help="first part of each lockstep wait spent polling instead of sleeping "
+                             "(default 0.0005; 0: sleep at once)")
     parser.add_argument("--port", default=None, metavar="[HOST:]PORT",
                         help=f"address the bridge binds (default {LOOPBACK}:{DEFAULT_BRIDGE_PORT}, "
                              "with --hold-trim any free port; port 0: any free)")
@@ -61,7 +64,8 @@ def _scenario_from(args: argparse.Namespace):
         from_deg = math.degrees(math.atan2(-east, -north)) % 360.0
     return sc.with_overrides(seed=args.seed, wind_speed_mps=speed, wind_from_deg=from_deg,
                              lockstep=False if args.realtime else None, speedup=args.speedup,
-                             lockstep_timeout_s=args.lockstep_timeout)
+                             lockstep_timeout_s=args.lockstep_timeout,
+                             lockstep_spin_s=args.lockstep_spin)
 
 
 def _addresses(args: argparse.Namespace) -> tuple[tuple[str, int], tuple[str, int] | None]:

@@ -13,14 +13,15 @@ length, garbage) goes to the full parser. The answer is packed with the bridge's
 """
 from __future__ import annotations
 
+import select
 import socket
-import struct
 import time
 from collections import defaultdict
 from typing import Callable, Sequence
 
 import contract.mavlink as contract
 from contract.framing import split_plain_v2
+from contract.wait import DEFAULT_SPIN_S, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_bridge.mavlink_io import encode
 
@@ -44,14 +45,19 @@ class LockstepClient:
 
     def __init__(self, controls: Sequence[float], bind: tuple[str, int] = (contract.LOOPBACK, 0),
                  keep: Sequence[str] = (), on_message: Callable | None = None,
-                 drop_first_answer_to: Sequence[int] = (), stop_answering_at: int | None = None
-                 ) -> None:
+                 drop_first_answer_to: Sequence[int] = (), stop_answering_at: int | None = None,
+                 spin_s: float = DEFAULT_SPIN_S) -> None:
         """``keep``: message types whose payloads and messages are kept; ``on_message(m)`` is
         called for every message; the first answer to each frame stamped in
         ``drop_first_answer_to`` is not sent (a lost datagram); from the frame stamped
-        ``stop_answering_at`` on nothing is answered (a dead companion), messages still read."""
+        ``stop_answering_at`` on nothing is answered (a dead companion), messages still read;
+        ``spin_s``: see :meth:`serve`."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self._poll = select.poll()
+        self._poll.register(self.sock, select.POLLIN)
+        self.spin_s = spin_s
         self.controls = [float(c) for c in controls] + [0.0] * (16 - len(controls))
         self.mav = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_AUTOPILOT)
         self.keep = set(keep)
@@ -95,15 +101,17 @@ class LockstepClient:
 
     def serve(self, until_usec: int | None = None, idle_timeout_s: float = 5.0) -> None:
         """Answer frames until one stamped >= ``until_usec`` was answered, or the bridge has
-        been silent for ``idle_timeout_s`` (wall clock; it ended)."""
-        _receive_timeout(self.sock, idle_timeout_s)
+        been silent for ``idle_timeout_s`` (wall clock; it ended). Each wait spins its first
+        ``spin_s`` (:mod:`contract.wait`), as the companion's does."""
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
         while True:
+            if not wait_readable(self._poll, idle_timeout_s, self.spin_s):
+                return
             try:
                 data, peer = self.sock.recvfrom(65535)
-            except (socket.timeout, BlockingIOError):   # BlockingIOError: SO_RCVTIMEO expired
-                return
+            except OSError:        # an ICMP error from an earlier send: not a datagram
+                continue
             self.bridge = peer
             for m in self._messages(parser, data):
                 name = m.get_type()
@@ -126,19 +134,6 @@ class LockstepClient:
                 self.last_answered = m.time_usec
                 if done:
                     return
-
-
-def _receive_timeout(sock: socket.socket, timeout_s: float) -> None:
-    """Make ``sock``'s receives give up after ``timeout_s``: the kernel's SO_RCVTIMEO on a
-    blocking socket (one system call a receive, not poll + receive as Python's own timeout
-    does), or Python's timeout where the option is not available."""
-    sec = int(timeout_s)
-    usec = max(int((timeout_s - sec) * 1e6), 0 if sec else 1)   # 0 s 0 us would mean "never"
-    try:
-        sock.setblocking(True)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", sec, usec))
-    except (OSError, AttributeError, struct.error):
-        sock.settimeout(timeout_s)
 
 
 def _main() -> int:

@@ -26,6 +26,7 @@ from typing import Callable
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
 from contract.framing import decode_plain_v2
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
+from contract.wait import wait_readable
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -167,12 +168,14 @@ class MavlinkLink:
         except OSError:
             self.counters.tx_errors += 1
 
-    def receive(self, timeout_s: float = 0.0) -> list[mavlink2.MAVLink_message]:
+    def receive(self, timeout_s: float = 0.0, spin_s: float = 0.0
+                ) -> list[mavlink2.MAVLink_message]:
         """The valid, known messages of the next datagram that arrives within ``timeout_s``
-        (0: only one already queued); [] if none came (or it held none)."""
+        (0: only one already queued); [] if none came (or it held none). The first ``spin_s``
+        of the wait spins (:func:`contract.wait.wait_readable`: lockstep)."""
         got = self._recv()
         if got is None:
-            if timeout_s <= 0.0 or not self._poll.poll(timeout_s * 1000.0):
+            if timeout_s <= 0.0 or not wait_readable(self._poll, timeout_s, spin_s):
                 return []
             got = self._recv()
             if got is None:

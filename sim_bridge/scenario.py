@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from contract.wait import DEFAULT_SPIN_S
+
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "parse_scenario", "key_table"]
 
 
@@ -207,6 +209,8 @@ class Lockstep:
                                     doc="wall-clock wait for the companion's first answer, s")
     speedup: float = _num(1.0, 0.0, 1000.0, lo_open=True,
                           doc="realtime speed-up (fractional allowed); also paces a lost link")
+    spin_s: float = _num(DEFAULT_SPIN_S, 0.0, 0.1,
+                         doc="wall-clock part of each lockstep wait spent polling before sleeping, s")
 
 
 @dataclass(frozen=True)
@@ -238,7 +242,8 @@ class Scenario:
     def with_overrides(self, *, seed: int | None = None, wind_speed_mps: float | None = None,
                        wind_from_deg: float | None = None, lockstep: bool | None = None,
                        speedup: float | None = None,
-                       lockstep_timeout_s: float | None = None) -> Scenario:
+                       lockstep_timeout_s: float | None = None,
+                       lockstep_spin_s: float | None = None) -> Scenario:
         """A copy with command-line overrides applied (validated like file values)."""
         sc = self
         if seed is not None:
@@ -261,6 +266,9 @@ class Scenario:
             _check_value(Lockstep, "timeout_s", lockstep_timeout_s, "lockstep.timeout_s",
                          "command line")
             ls = dataclasses.replace(ls, timeout_s=lockstep_timeout_s)
+        if lockstep_spin_s is not None:
+            _check_value(Lockstep, "spin_s", lockstep_spin_s, "lockstep.spin_s", "command line")
+            ls = dataclasses.replace(ls, spin_s=lockstep_spin_s)
         return dataclasses.replace(sc, wind=wind, lockstep=ls)
 
 

@@ -79,9 +79,11 @@ def _euler(q):
 
 @pytest.fixture(scope="module")
 def three_runs(trim_controls):
-    """Seed 1 twice for 60 s, seed 2 for 10 s (enough to show other noise)."""
+    """Seed 1 twice for 60 s, seed 2 for 10 s (enough to show other noise); then seed 1 for 10 s
+    with both sides sleeping in poll() at once instead of spinning first (contract.wait)."""
     return [_run(trim_controls, duration, "--seed", str(seed))
-            for seed, duration in ((1, 60), (1, 60), (2, 10))]
+            for seed, duration in ((1, 60), (1, 60), (2, 10))] + \
+        [_run(trim_controls, 10, "--seed", "1", "--lockstep-spin", "0", spin_s=0.0)]
 
 
 def test_lockstep_every_frame_once_no_gaps(three_runs):
@@ -102,10 +104,13 @@ def test_lockstep_every_frame_once_no_gaps(three_runs):
 
 
 def test_same_seed_identical_bytes_other_seed_other_noise(three_runs):
-    (a, _, _), (b, _, _), (c, _, _) = three_runs
+    (a, _, _), (b, _, _), (c, _, _), (asleep, _, _) = three_runs
     for name in ("HIL_SENSOR", "HIL_GPS", "ATTITUDE", "HIL_STATE_QUATERNION"):
         assert len(a.payloads[name]) > 100
         assert a.payloads[name] == b.payloads[name], name
+        # how the peers wait changes the speed, never the flight
+        n = len(asleep.payloads[name])
+        assert n > 10 and asleep.payloads[name] == a.payloads[name][:n], name
     assert len(c.payloads["HIL_SENSOR"]) == 1200
     differ = sum(x != y for x, y in zip(a.payloads["HIL_SENSOR"], c.payloads["HIL_SENSOR"]))
     assert differ == 1200
