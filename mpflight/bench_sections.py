@@ -339,16 +339,21 @@ def section_sitl(quick: bool, seed: int) -> str:
     free = free_running(round(duration * RATE))
     controls = trim(lat_deg=Scenario().start.lat_deg).controls
     wall_fps, cpu_fps, answers, bridge_us, client_us = lockstep(duration, controls)
+    asleep_fps, asleep_cpu_fps, *_ = lockstep(duration, controls, 0.0)
     rows = [[name, f"{w:.0f}", f"{w / RATE:.1f}", f"{c / RATE:.1f}"] for name, w, c in free]
     rows.append(["lockstep, trivial client (2 processes, UDP)", f"{wall_fps:.0f}",
                  f"{wall_fps / RATE:.1f}", f"{cpu_fps / RATE:.1f}"])
+    rows.append(["the same, both sides sleeping at once (`--lockstep-spin 0`)", f"{asleep_fps:.0f}",
+                 f"{asleep_fps / RATE:.1f}", f"{asleep_cpu_fps / RATE:.1f}"])
     return ("## SITL real-time factor\n\n"
             + _full_loop(duration, quick) + "\n"
             f"**Bridge** (`benchmarks/bridge_lockstep.py`): {duration:g} s simulated at "
             f"{RATE:g} Hz each row, one run each. Real-time factor = simulated time / wall time "
             "(what a user sees) and / CPU time of the processes involved (what an idle core per "
-            f"process approaches). In lockstep the bridge spent {bridge_us:.0f} us of CPU a frame "
-            f"and the client {client_us:.0f} us ({answers} frames answered).\n\n"
+            "process approaches). In lockstep both sides first poll for 0.5 ms before they sleep "
+            "(`lockstep.spin_s`, docs/bridge.md), which counts as CPU; the last row sleeps at "
+            f"once. Spinning, the bridge spent {bridge_us:.0f} us of CPU a frame and the client "
+            f"{client_us:.0f} us ({answers} frames answered).\n\n"
             + table(["loop", "frames/s", "x real time (wall)", "x real time (CPU)"], rows))
 
 

@@ -101,6 +101,8 @@ def test_mhe_sitl_and_mcap_sections_have_their_rows(page):
     assert abs(sum(v for k, v in parts.items() if k != "**total**") - parts["**total**"]) < 0.05
     lockstep = next(r for r in sitl if r[0].startswith("lockstep"))
     assert float(lockstep[2]) > 0 and float(lockstep[3]) > 0
+    asleep = next(r for r in sitl if "sleeping at once" in r[0])   # the wait without the spin
+    assert float(asleep[2]) > 0 and float(asleep[3]) > 0
     (mcap,) = tables(s["## MCAP logging throughput"])
     assert {(r[0], r[1]) for r in mcap} == {(c, m) for c in ("zstd", "lz4", "none")
                                             for m in ("mavlink", "raw only", "mcap bare")}
