@@ -200,6 +200,93 @@ def test_walk_from_the_previous_region_agrees_with_the_full_search(di_solutions,
     assert walked >= (0.95 if with_vertices else 0.8) * misses
 
 
+def _boundary_points(sol, rng) -> np.ndarray:
+    """Points on the regions' facets (vertex pairs' midpoints, exact to rounding: shared
+    boundaries and the feasible set's), nudged by +-0.5 tol, +-1.5 tol and +-1e-15 across them."""
+    pts = []
+    for reg in sol.regions:
+        V = reg.vertices
+        for j in range(len(reg.f)):
+            on = V[np.abs(V @ reg.E[j] - reg.f[j]) < 1e-9]
+            if len(on) < 2:
+                continue
+            mid = on[:2].mean(axis=0)
+            for nudge in (0.0, 1e-15, -1e-15, 0.5e-8, -0.5e-8, 1.5e-8, -1.5e-8):
+                pts.append(mid + nudge * reg.E[j])
+    pts = np.array(pts)
+    return pts[rng.permutation(len(pts))]
+
+
+@pytest.mark.parametrize("bound,N", [(5, 2), (10, 5), (10, 10)])
+def test_law_is_bitwise_the_stacked_walk(di_solutions, bound, N):
+    """``RegionWalk.law`` (the hinted hot path: plain-float facet test on the hint region, then
+    the stacked products) against ``RegionWalk.evaluate`` (stacked products only): the same
+    region and bitwise the same z, or both "outside", from the same hint, on closed-loop-like
+    wandering parameters (some outside the box), uniform ones with random hints, and points on
+    and within 1.5 tol of every facet (shared boundaries and the feasible set's boundary)."""
+    _, sol = di_solutions[(bound, N)]
+    walk = sol.walk
+    full = lambda theta: sol.evaluate_region(theta, -1, "table")    # noqa: E731
+    law, ref = walk.law(full), walk.with_fallback(full).evaluate
+    assert sum(c is not None for c in walk._checks) >= 0.5 * len(sol.regions)
+    rng = np.random.default_rng(1000 * bound + N)
+    wander = _wandering(rng, 4000, float(bound), 0.05 * bound, 50)
+    uniform = rng.uniform(-1.1 * bound, 1.1 * bound, size=(2000, 2))
+    edges = _boundary_points(sol, rng)
+    hints = rng.integers(-1, len(sol.regions), size=len(uniform) + len(edges))
+    hint, cases, inside_by_float = -1, 0, 0
+    for theta in wander:
+        (z, r), (z_ref, r_ref) = law(theta, hint), ref(theta, hint)
+        assert r == r_ref and (z is None) == (z_ref is None)
+        assert z is None or np.array_equal(z, z_ref)
+        inside_by_float += r == hint and walk._checks[r] is not None \
+            and walk._checks[r](theta.tolist())
+        hint, cases = r, cases + 1
+    for theta, h in zip(np.vstack([uniform, edges]), hints):
+        (z, r), (z_ref, r_ref) = law(theta, int(h)), ref(theta, int(h))
+        assert r == r_ref and (z is None) == (z_ref is None)
+        assert z is None or np.array_equal(z, z_ref)
+        cases += 1
+    assert len(edges) >= 7 * 3 * len(sol.regions) and inside_by_float > 0.1 * len(wander)
+
+
+def test_float_check_never_passes_where_the_stacked_test_fails():
+    """``float_checks`` on random regions (2-3 parameters, coordinates up to 1e3): at points
+    placed exactly at the tolerance of a facet (residual tol + k ulp, k = -4..4) the generated
+    test never passes (the margin, ~1e-14 x the coordinates, exceeds these roundings), so it
+    cannot pass where numpy's ``E theta - f <= tol`` fails; half a tolerance inside the facet
+    (where numpy passes) it does pass. NaN and inf go to the stacked test (False)."""
+    from companion.theory.point_location import RegionTable, float_checks
+    rng = np.random.default_rng(7)
+    passed_at_edge, inside = 0, 0
+    for trial in range(60):
+        d, scale = int(rng.integers(2, 4)), 10.0 ** rng.integers(0, 4)
+        center = rng.uniform(-scale, scale, d)
+        E = rng.normal(size=(d + 2, d))
+        E /= np.linalg.norm(E, axis=1, keepdims=True)
+        E = np.vstack([E, -E.sum(axis=0, keepdims=True) / np.linalg.norm(E.sum(axis=0))])
+        f = E @ center + rng.uniform(0.1, 1.0, len(E)) * scale
+        table = RegionTable.from_lists([E], [f])
+        V = center + rng.uniform(-2, 2, size=(8, d)) * scale     # a loose bound on the region
+        check = float_checks(table, [V], max_terms=10_000)[0]
+        assert check is not None
+        assert check(center.tolist())
+        for j in range(len(E)):
+            foot = center + (f[j] - E[j] @ center) * E[j]          # on facet j
+            for k in range(-4, 5):
+                theta = foot + (table.tol + k * np.spacing(scale)) * E[j]
+                passed = check(theta.tolist())
+                assert not passed or np.all(E @ theta - f <= table.tol), (trial, j, k)
+                passed_at_edge += passed
+            theta = foot + 0.5 * table.tol * E[j]
+            if np.all(E @ theta - f <= 0.5 * table.tol):
+                assert check(theta.tolist()), (trial, j)
+                inside += 1
+        for bad in (np.nan, np.inf, -np.inf):
+            assert not check(np.full(d, bad).tolist())
+    assert passed_at_edge == 0 and inside > 60
+
+
 @pytest.mark.parametrize("d", range(1, 10))
 def test_walk_optimiser_is_bitwise_the_affine_law(d):
     """The stacked product's K rows start on a ROW_BLOCK boundary, which makes z bitwise

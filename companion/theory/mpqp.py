@@ -336,7 +336,9 @@ class Solution:
             neighbours = facet_neighbours(self.table, [r.vertices for r in self.regions],
                                           [r.center for r in self.regions], locate,
                                           step=1e-6 * max(scale, 1.0))
-            self._walk = RegionWalk(self.table, self._K, self._k, neighbours)
+            self._walk = RegionWalk(self.table, self._K, self._k, neighbours,
+                                    vertices=[r.vertices for r in self.regions])
+            self._walk_law = self._walk.law()
         return self._walk
 
     def hinted(self, method: str = "tree"):
@@ -345,7 +347,7 @@ class Solution:
         no region. What :meth:`evaluate_region` does, one Python call shorter."""
         def full(theta: np.ndarray) -> tuple[np.ndarray | None, int]:
             return self.evaluate_region(theta, OUTSIDE, method)
-        return self.walk.with_fallback(full).evaluate
+        return self.walk.law(full)
 
     def locate(self, theta: np.ndarray, hint: int = OUTSIDE, method: str = "tree") -> int:
         """Region of one parameter, -1 outside; method tree or table. With a ``hint`` (the
@@ -365,7 +367,9 @@ class Solution:
         if type(theta) is not np.ndarray:
             theta = np.asarray(theta, dtype=float)
         if hint >= 0:
-            found = (self._walk or self.walk).evaluate(theta, hint)
+            if self._walk is None:
+                _ = self.walk       # builds the walk and its law
+            found = self._walk_law(theta, hint)
             if found[1] >= 0:
                 return found
         if method == "tree":

@@ -373,9 +373,12 @@ class RegionWalk:
 
     def __init__(self, table: RegionTable, K: np.ndarray, k: np.ndarray,
                  neighbours: list[list[int]], max_steps: int = 16,
-                 fallback: Callable[[np.ndarray], tuple] | None = None):
+                 fallback: Callable[[np.ndarray], tuple] | None = None,
+                 vertices: list[np.ndarray | None] | None = None):
         """``fallback(theta) -> (z, region)``: the answer when the walk finds no region (or no
-        hint is given); default (None, -1), i.e. "not found by the walk"."""
+        hint is given); default (None, -1), i.e. "not found by the walk". ``vertices`` (per
+        region, or None) bound each region, which the plain-float hint check of :meth:`law`
+        needs (:func:`float_checks`); without them :meth:`law` uses the stacked products only."""
         self.tol = table.tol
         self.max_steps = int(max_steps)
         self.n_regions = table.n_regions
@@ -392,6 +395,9 @@ class RegionWalk:
             M[mp:], c[mp:] = K[r], -k[r]
             apart = (K[r], k[r]) if K.shape[1] == 1 else None
             self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m), apart))
+        self._Kk = list(zip(K, k))
+        self._checks = float_checks(table, vertices) if vertices is not None else \
+            [None] * self.n_regions
 
     def with_fallback(self, fallback: Callable[[np.ndarray], tuple]) -> "RegionWalk":
         """The same walk (shared arrays) answering ``fallback(theta)`` when it finds no region."""
@@ -427,6 +433,87 @@ class RegionWalk:
                 return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
             r = nb[i]
         return self.fallback(theta)
+
+    def law(self, fallback: Callable[[np.ndarray], tuple] | None = None
+            ) -> Callable[[np.ndarray, int], tuple]:
+        """The control loop's law, ``law(theta, hint) -> (z, region)``: always the answer of
+        :meth:`evaluate` (with ``fallback``, default this walk's), bit for bit, for less.
+
+        A closure over local names (no attribute look-ups), and on the hint region first the
+        plain-float test of :func:`float_checks` where the region has one: when it certifies
+        theta inside, z is ``K_r @ theta + k_r`` (bitwise the stacked product's z, see
+        ``ROW_BLOCK``) and no residual array is built; when it does not (a facet violated, or
+        within its rounding margin of the tolerance), the stacked products decide, exactly as
+        :meth:`evaluate`. ``theta``: a float ndarray (d,)."""
+        data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
+        checks, Kk = self._checks, self._Kk
+        fallback = fallback or self.fallback
+
+        def law(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+            if not 0 <= hint < n:
+                return fallback(theta)
+            check = checks[hint]
+            if check is not None and check(theta.tolist()):
+                K, k = Kk[hint]
+                return K.dot(theta) + k, hint
+            r = hint
+            for _ in range(steps):
+                M, c, m, nb, apart = data[r]
+                v = M.dot(theta) - c
+                i = v[:m].argmax()
+                if v[i] <= tol:
+                    return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
+                r = nb[i]
+                if r < 0:
+                    break
+            return fallback(theta)
+        return law
+
+
+#: A region's facets are tested in plain Python floats when rows x (d + 1) is at most this: one
+#: product, subtraction and argmax of numpy cost about as much as 30 such terms (docs/mpqp.md).
+FLOAT_CHECK_TERMS = 24
+
+
+def float_checks(table: RegionTable, vertices: list[np.ndarray | None],
+                 max_terms: int = FLOAT_CHECK_TERMS) -> list[Callable[[list], bool] | None]:
+    """Per region, a generated function ``check(t) -> bool`` (t: theta as a list of floats)
+    that is True only where the stacked product's test ``E_r theta - f_r <= tol`` holds, or
+    None (too many facets for plain floats to pay, or no vertices to bound the region).
+
+    ``check`` tests ``e_j . t > g_j`` facet by facet with ``g_j = f_j + tol - margin_r``. The
+    margin covers both roundings: a dot product of d terms and a subtraction, in any order and
+    with or without fused multiply-adds, are within ``(d + 1) u S`` of the exact value (u the
+    unit roundoff, ``S = sum_i |e_ji| |theta_i| + |f_j|``; Higham, Accuracy and Stability of
+    Numerical Algorithms, sec. 3.1), and theta passes every facet only inside region r grown by
+    ``tol``, where ``|theta_i| <= B_i`` (the vertices' bound plus 1). So a True here implies
+    numpy's test passes; theta within the margin of a facet's tolerance gets False and goes to
+    the stacked product, which decides as before, as does a NaN (no comparison holds). Generated
+    source: one ``if`` per facet, the coefficients as literals (``repr`` round-trips a float)."""
+    d = table.E.shape[1]
+    u = np.finfo(float).eps / 2
+    src, names = [], []
+    for r in range(table.n_regions):
+        a, b = table.offsets[r], table.offsets[r + 1]
+        V = vertices[r] if r < len(vertices) else None
+        if V is None or len(V) == 0 or (b - a) * (d + 1) > max_terms:
+            names.append(None)
+            continue
+        E, f = table.E[a:b], table.f[a:b]
+        bound = np.abs(V).max(axis=0) + 1.0
+        scale = float((np.abs(E) @ bound + np.abs(f)).max()) + table.tol
+        margin = 4.0 * (d + 2) * u * scale
+        args = ", ".join(f"t{i}" for i in range(d))
+        lines = [f"def _r{r}(t):", f"    {args}, = t"]
+        for e, g in zip(E.tolist(), (f + table.tol - margin).tolist()):
+            terms = " + ".join(f"{c!r} * t{i}" for i, c in enumerate(e))
+            lines.append(f"    if not {terms} <= {g!r}:\n        return False")
+        lines.append("    return True")
+        src.append("\n".join(lines))
+        names.append(f"_r{r}")
+    space: dict = {}
+    exec(compile("\n\n".join(src), "<float_checks>", "exec"), space)
+    return [space[name] if name else None for name in names]
 
 
 def _not_found(theta: np.ndarray) -> tuple[None, int]:
