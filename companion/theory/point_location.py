@@ -449,6 +449,18 @@ class RegionWalk:
         checks, Kk = self._checks, self._Kk
         fallback = fallback or self.fallback
 
+        def walk(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
+            for _ in range(steps - 1):
+                if r < 0:
+                    break
+                M, c, m, nb, apart = data[r]
+                v = M.dot(theta) - c
+                i = v[:m].argmax()
+                if v[i] <= tol:
+                    return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
+                r = nb[i]
+            return fallback(theta)
+
         def law(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
             if not 0 <= hint < n:
                 return fallback(theta)
@@ -456,30 +468,31 @@ class RegionWalk:
             if check is not None and check(theta.tolist()):
                 K, k = Kk[hint]
                 return K.dot(theta) + k, hint
-            r = hint
-            for _ in range(steps):
-                M, c, m, nb, apart = data[r]
-                v = M.dot(theta) - c
-                i = v[:m].argmax()
-                if v[i] <= tol:
-                    return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
-                r = nb[i]
-                if r < 0:
-                    break
-            return fallback(theta)
+            # the hint's stacked test is walk's loop body written out: a hit sets up no loop
+            M, c, m, nb, apart = data[hint]
+            v = M.dot(theta) - c
+            i = v[:m].argmax()
+            if v[i] <= tol:
+                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
+            return walk(theta, nb[i])
         return law
 
 
-#: A region's facets are tested in plain Python floats when rows x (d + 1) is at most this: one
-#: product, subtraction and argmax of numpy cost about as much as 30 such terms (docs/mpqp.md).
+#: A region's facets are tested in plain Python floats when it has at most this many parameters
+#: and rows x (d + 1) is at most FLOAT_CHECK_TERMS: the test plus ``K theta + k`` then costs less
+#: than the stacked product, subtraction and argmax (measured in docs/mpqp.md: 20 % less per hit
+#: at d = 2, none at d = 4, where it only adds a failed test before the stacked one).
+FLOAT_CHECK_MAX_D = 3
 FLOAT_CHECK_TERMS = 24
 
 
 def float_checks(table: RegionTable, vertices: list[np.ndarray | None],
-                 max_terms: int = FLOAT_CHECK_TERMS) -> list[Callable[[list], bool] | None]:
+                 max_terms: int = FLOAT_CHECK_TERMS,
+                 max_d: int = FLOAT_CHECK_MAX_D) -> list[Callable[[list], bool] | None]:
     """Per region, a generated function ``check(t) -> bool`` (t: theta as a list of floats)
     that is True only where the stacked product's test ``E_r theta - f_r <= tol`` holds, or
-    None (too many facets for plain floats to pay, or no vertices to bound the region).
+    None (more than ``max_d`` parameters or ``max_terms`` terms: plain floats would not pay;
+    or no vertices to bound the region).
 
     ``check`` tests ``e_j . t > g_j`` facet by facet with ``g_j = f_j + tol - margin_r``. The
     margin covers both roundings: a dot product of d terms and a subtraction, in any order and
@@ -491,6 +504,8 @@ def float_checks(table: RegionTable, vertices: list[np.ndarray | None],
     the stacked product, which decides as before, as does a NaN (no comparison holds). Generated
     source: one ``if`` per facet, the coefficients as literals (``repr`` round-trips a float)."""
     d = table.E.shape[1]
+    if d > max_d:
+        return [None] * table.n_regions
     u = np.finfo(float).eps / 2
     src, names = [], []
     for r in range(table.n_regions):
