@@ -25,7 +25,7 @@ rounds, the timer's cost subtracted from every figure, median and p99 over round
 
 ``err`` is the largest |z_daqp - z_daqp.solve| over the parameters (the warm start changes no
 answer). The path columns count how the explicit law answered: the hint region's plain-float
-test (``float``), the hint region's stacked product (``hint``), the walk (a hint miss resolved by
+law (``float``: test and z in Python floats), the hint region's stacked product (``hint``), the walk (a hint miss resolved by
 crossing facets), the full search (no hint, or the walk gave up). BLAS runs on one thread.
 """
 from __future__ import annotations
@@ -48,8 +48,8 @@ def paths(sol, law, thetas: np.ndarray) -> tuple[float, float, float, float]:
     full search (from the previous call's region, as the timed law ran)."""
     walk, hint, counts = sol.walk, -1, np.zeros(4)
     for theta in thetas:
-        check = walk._checks[hint] if hint >= 0 else None
-        if check is not None and check(theta.tolist()):
+        fast = walk._floats[hint] if hint >= 0 else None
+        if fast is not None and fast(theta.tolist()) is not None:
             counts[0] += 1
         elif hint >= 0 and sol.table.contains(hint, theta):
             counts[1] += 1
@@ -68,20 +68,18 @@ def breakdown(sol, law, problem, theta: np.ndarray, repeat: int = 25, number: in
     r = law(theta, -1)[1]
     walk = sol.walk
     M, c, m, _, _ = walk._data[r]
-    K, k = walk._Kk[r]
-    check = walk._checks[r]
+    fast = walk._floats[r]
     dq = DaqpWarm(problem)
     dq.solve(theta)
     g = dq._G.dot(theta) + dq._g0
     n = dq._n
-    env = {"law": law, "theta": theta, "r": r, "M": M, "c": c, "m": m, "K": K, "k": k,
-           "v": M.dot(theta) - c, "y": M.dot(theta), "tol": sol.tol, "check": check,
+    env = {"law": law, "theta": theta, "r": r, "M": M, "c": c, "m": m,
+           "v": M.dot(theta) - c, "y": M.dot(theta), "tol": sol.tol, "fast": fast,
            "t": theta.tolist(), "dq": dq, "g": g, "n": n, "model": dq._model}
     pieces = [("explicit: the whole hinted call (a hit)", "law(theta, r)"),
               ("  theta.tolist()", "theta.tolist()")]
-    if check is not None:
-        pieces += [(f"  the float test ({m} rows padded)", "check(t)"),
-                   ("  z = K theta + k", "K.dot(theta) + k")]
+    if fast is not None:
+        pieces += [(f"  the float law (test and z; {m} rows padded)", "fast(t)")]
     pieces += [("  (stacked) M_r theta", "M.dot(theta)"),
                ("  (stacked) minus c_r", "y - c"),
                ("  (stacked) argmax of the residuals", "v[:m].argmax()"),

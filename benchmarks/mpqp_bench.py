@@ -9,13 +9,16 @@ its numbers are quoted as a reference, not measured here); seconds to build the 
 
 Online, every method solves the same QPs: the parameters visited by closed-loop runs of the
 explicit controller (``--trajectories`` seeded random feasible initial states, ``--steps`` steps
-each), which is where a control loop meets them. Median time per QP of daqp and piqp (forming
-H theta + c and b + F theta included) and of the explicit law (region + full optimiser z): one
-call at a time by the vectorised table, by the hyperplane tree, and given the previous step's
-region as a hint (the walk across facets from it, then the tree: ``RegionWalk``); and,
-vectorised, all parameters in one call (time per parameter). daqp checks the parameter set
-first (as the explicit law, it says "outside" there); ``benchmarks/explicit_speed.py`` compares
-with daqp without that check. The ratios daqp / explicit are measured in this run.
+each, concatenated), which is where a control loop meets them, timed one call at a time by
+``benchmarks/online_timing.py`` (``--rounds`` interleaved rounds, the timer's cost subtracted,
+median per call). daqp: warm-started ``daqp.Model`` with one stacked product for cost and bounds
+(``DaqpWarm``, the cheapest honest daqp call; the ratios use it), and ``daqp.solve`` from
+scratch as ``OnlineQP(problem, "daqp")`` calls it (its parameter-set check included, as the
+explicit law says "outside" there too); piqp as ``OnlineQP``. The explicit law (region + full
+optimiser z): one call without hint by the vectorised table and by the hyperplane tree, and
+``hint``: ``Solution.hinted("tree")`` given the previous call's region (``RegionWalk.law``, the
+control loop's path); and, vectorised, all parameters in one call (best of 5, per parameter).
+``benchmarks/explicit_speed.py`` has p99, CPU and where the time goes.
 
 BLAS is limited to one thread (OPENBLAS_NUM_THREADS=1, set before numpy loads unless already
 set): these matrices are tiny, and on a shared 2-core machine BLAS threads only add latency.
@@ -71,15 +74,6 @@ def closed_loop_parameters(mpc: MPC, sol, rng, trajectories: int, steps: int) ->
     return out
 
 
-def median_call(fn, thetas) -> float:
-    times = np.empty(len(thetas))
-    for i, theta in enumerate(thetas):
-        t0 = time.perf_counter()
-        fn(theta)
-        times[i] = time.perf_counter() - t0
-    return float(np.median(times))
-
-
 def per_point(fn, thetas: np.ndarray, repeat: int = 5) -> float:
     best = np.inf
     for _ in range(repeat):
@@ -89,15 +83,20 @@ def per_point(fn, thetas: np.ndarray, repeat: int = 5) -> float:
     return best / len(thetas)
 
 
-class HintedTree:
-    """The explicit law as a control loop calls it: previous region first."""
-
-    def __init__(self, sol):
-        self.sol, self.hint = sol, -1
-
-    def __call__(self, theta):
-        z, self.hint = self.sol.evaluate_region(theta, self.hint)
-        return z
+def online_medians(problem, sol, thetas: np.ndarray, rounds: int, seed: int) -> dict[str, float]:
+    """Median seconds per call of every online method on ``thetas`` (module docstring)."""
+    from benchmarks.online_timing import DaqpWarm, interleaved
+    t, _ = interleaved(
+        {"hint": sol.hinted("tree")},
+        {"daqp": DaqpWarm(problem).solve, "daqp.solve": OnlineQP(problem, "daqp").solve,
+         "piqp": OnlineQP(problem, "piqp").solve,
+         "table": lambda th: sol.evaluate(th, method="table"),
+         "tree": lambda th: sol.evaluate(th, method="tree")},
+        thetas, rounds=rounds, seed=seed)
+    out = {k: v.median for k, v in t.items()}
+    out["batch"] = per_point(lambda th: sol.evaluate_batch(th, method="table"), thetas)
+    out["tree-b"] = per_point(lambda th: sol.evaluate_batch(th, method="tree"), thetas)
+    return out
 
 
 def main() -> None:
@@ -105,13 +104,15 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=100)
     ap.add_argument("--steps", type=int, default=15)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     cols = [("problem", 27), ("N", 3), ("regions", 7), ("build s", 8), ("no-cov s", 8),
-            ("PPOPT s", 7), ("tree s", 6), ("|", 1), ("daqp us", 7), ("piqp us", 7), ("table us", 8),
-            ("tree us", 7), ("hint us", 7), ("batch us", 8), ("tree-b us", 9), ("|", 1),
-            ("daqp/hint", 9), ("daqp/tree", 9), ("daqp/batch", 10), ("daqp/tree-b", 11)]
+            ("PPOPT s", 7), ("tree s", 6), ("|", 1), ("daqp us", 7), (".solve us", 9), ("piqp us", 7),
+            ("table us", 8), ("tree us", 7), ("hint us", 7), ("batch us", 8), ("tree-b us", 9),
+            ("|", 1), ("daqp/hint", 9), (".solve/hint", 11), ("daqp/tree", 9), ("daqp/batch", 10),
+            ("daqp/tree-b", 11)]
     head = " ".join(f"{c:>{w}s}" if i else f"{c:{w}s}" for i, (c, w) in enumerate(cols))
     print(f"mp-QP benchmark: {args.trajectories} closed-loop runs x {args.steps} steps per problem, "
           f"seed {args.seed}; build time best of {args.repeat}; load average "
@@ -128,24 +129,17 @@ def main() -> None:
         sol.tree  # built on first use; timed here, before anything locates
         t_tree_build = time.perf_counter() - t0
         thetas = np.array(closed_loop_parameters(mpc, sol, rng, args.trajectories, args.steps))
-        daqp_qp, piqp_qp = OnlineQP(problem, "daqp"), OnlineQP(problem, "piqp")
-        t = {
-            "daqp": median_call(daqp_qp.solve, thetas),
-            "piqp": median_call(piqp_qp.solve, thetas),
-            "table": median_call(lambda th: sol.evaluate(th, method="table"), thetas),
-            "tree": median_call(lambda th: sol.evaluate(th, method="tree"), thetas),
-            "hint": median_call(HintedTree(sol), thetas),
-            "batch": per_point(lambda th: sol.evaluate_batch(th, method="table"), thetas),
-            "tree-b": per_point(lambda th: sol.evaluate_batch(th, method="tree"), thetas),
-        }
+        t = online_medians(problem, sol, thetas, args.rounds, args.seed)
         ppopt = PPOPT_SECONDS.get((name, N))
         ref = f"{ppopt:7.2f}" if ppopt else f"{'-':>7s}"
         us = {k: v * 1e6 for k, v in t.items()}
         print(f"{name:27s} {N:3d} {len(sol.regions):7d} {t_build:8.3f} {t_nocov:8.3f} {ref} {t_tree_build:6.3f} | "
-              f"{us['daqp']:7.1f} {us['piqp']:7.1f} {us['table']:8.1f} {us['tree']:7.1f} "
-              f"{us['hint']:7.1f} {us['batch']:8.2f} {us['tree-b']:9.2f} | "
-              f"{t['daqp'] / t['hint']:9.1f} {t['daqp'] / t['tree']:9.1f} {t['daqp'] / t['batch']:10.1f} "
+              f"{us['daqp']:7.2f} {us['daqp.solve']:9.2f} {us['piqp']:7.1f} {us['table']:8.1f} "
+              f"{us['tree']:7.2f} {us['hint']:7.2f} {us['batch']:8.2f} {us['tree-b']:9.2f} | "
+              f"{t['daqp'] / t['hint']:9.1f} {t['daqp.solve'] / t['hint']:11.1f} "
+              f"{t['daqp'] / t['tree']:9.1f} {t['daqp'] / t['batch']:10.1f} "
               f"{t['daqp'] / t['tree-b']:11.1f}")
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

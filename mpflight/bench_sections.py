@@ -112,6 +112,7 @@ def _autopilot_parameters(ap, quick: bool, seed: int) -> tuple[dict[str, np.ndar
 
 def section_qp(quick: bool, seed: int) -> str:
     from benchmarks.autopilot import OsqpQP, solver_times
+    from benchmarks.online_timing import DaqpWarm
     from companion.flight.autopilot import Autopilot
     from companion.theory.mpqp import OnlineQP
 
@@ -127,7 +128,10 @@ def section_qp(quick: bool, seed: int) -> str:
            "machine load): the explicit law as the autopilot calls it (`Axis.evaluate`: from the "
            "previous region, one stacked product gives the facet test and the affine law, a miss "
            "walks to the neighbour across the most violated facet, docs/mpqp.md), daqp and piqp "
-           "(forming H theta + c and b + F theta included, as `OnlineQP`), osqp with its default "
+           "(forming H theta + c and b + F theta included, as `OnlineQP`: `daqp.solve` from "
+           "scratch each call), daqp warm (`daqp.Model` set up once, updated and warm-started "
+           "from the previous working set each call, cost and bounds by one stacked product: "
+           "`benchmarks/online_timing.py`), osqp with its default "
            f"settings and with tight ones ({', '.join(f'{k}={v}' for k, v in tight.items())}), "
            "both warm-started. Error: max-norm of z minus daqp's z (daqp at 1e-10 is the exact "
            "solution here), median and worst over the parameters.\n"]
@@ -135,6 +139,7 @@ def section_qp(quick: bool, seed: int) -> str:
         ax = getattr(ap, axis)
         problem = ax.mpc.to_mpqp()
         solvers = {"daqp": OnlineQP(problem, "daqp", parameter_set=False).solve,
+                   "daqp warm": DaqpWarm(problem).solve,
                    "piqp": OnlineQP(problem, "piqp", parameter_set=False).solve,
                    "osqp default": OsqpQP(problem).solve,
                    "osqp tight": OsqpQP(problem, **tight).solve}

@@ -61,13 +61,15 @@ def test_qp_section_compares_every_solver_on_both_axes(page):
     lon, lat = tables(sections(page)["## Explicit MPC vs online QP solvers"])
     for rows in (lon, lat):
         by = {r[0]: r for r in rows}
-        assert list(by) == ["explicit", "daqp", "piqp", "osqp default", "osqp tight"]
+        assert list(by) == ["explicit", "daqp", "daqp warm", "piqp", "osqp default", "osqp tight"]
         for name, r in by.items():
             median, p99 = float(r[1]), float(r[2])
             assert 0 < median <= p99, r
         # the explicit law is the QP's exact solution (to 1e-6 in z), daqp is the reference
         assert float(by["explicit"][6]) <= 1e-6 and by["explicit"][4] == "0 outside"
         assert float(by["daqp"][6]) == 0.0 and float(by["daqp"][3]) > 0
+        # the warm-started daqp.Model gives the same answers (to 1e-9) with none failed
+        assert float(by["daqp warm"][6]) <= 1e-9 and by["daqp warm"][4] == "0 failed"
         # tight osqp is at least as close as osqp's defaults (1e-3 tolerances)
         assert float(by["osqp tight"][6]) <= float(by["osqp default"][6])
 

@@ -169,7 +169,8 @@ def _wandering(rng, n: int, half: float, step: float, jump_every: int) -> np.nda
 @pytest.mark.parametrize("with_vertices", [True, False])
 def test_walk_from_the_previous_region_agrees_with_the_full_search(di_solutions, with_vertices):
     """The hinted path (``RegionWalk``): "outside" exactly when the table scan says so, a region
-    that holds theta (tol 1e-8) otherwise, z bitwise K theta + k of that region; and the walk
+    that holds theta (tol 1e-8) otherwise, z = K theta + k of that region to 1e-12 (bitwise but
+    where the float law answered, test_law_agrees_with_the_stacked_walk); and the walk
     across the most violated facet, not the full search, resolves most hint misses. Without
     vertices the facet neighbours come from the regions' centres: still exact."""
     from companion.theory.point_location import RegionWalk, facet_neighbours
@@ -191,7 +192,7 @@ def test_walk_from_the_previous_region_agrees_with_the_full_search(di_solutions,
         assert (r < 0) == (ref < 0)
         if r >= 0:
             assert sol.table.violations(theta)[0, r] <= sol.table.tol
-            assert np.array_equal(z, K[r].dot(theta) + k[r])
+            assert np.abs(z - (K[r].dot(theta) + k[r])).max() <= 1e-12
             if 0 <= hint != r and not sol.table.contains(hint, theta):
                 misses += 1
                 walked += walk.evaluate(theta, hint)[1] == r
@@ -218,72 +219,80 @@ def _boundary_points(sol, rng) -> np.ndarray:
 
 
 @pytest.mark.parametrize("bound,N", [(5, 2), (10, 5), (10, 10)])
-def test_law_is_bitwise_the_stacked_walk(di_solutions, bound, N):
-    """``RegionWalk.law`` (the hinted hot path: plain-float facet test on the hint region, then
-    the stacked products) against ``RegionWalk.evaluate`` (stacked products only): the same
-    region and bitwise the same z, or both "outside", from the same hint, on closed-loop-like
-    wandering parameters (some outside the box), uniform ones with random hints, and points on
-    and within 1.5 tol of every facet (shared boundaries and the feasible set's boundary)."""
+def test_law_agrees_with_the_stacked_walk(di_solutions, bound, N):
+    """``RegionWalk.law`` (the hinted hot path: plain-float test and z on the hint region, then
+    the stacked products) against ``RegionWalk.evaluate`` (stacked products only), from the same
+    hint: exactly the same region, or both "outside"; z bitwise where the stacked products
+    answered, within 1e-12 (rounding: float sums against BLAS) where the float law did. On
+    closed-loop-like wandering parameters (some outside the box), uniform ones with random
+    hints, and points on and within 1.5 tol of every facet (shared boundaries and the feasible
+    set's boundary)."""
     _, sol = di_solutions[(bound, N)]
     walk = sol.walk
     full = lambda theta: sol.evaluate_region(theta, -1, "table")    # noqa: E731
     law, ref = walk.law(full), walk.with_fallback(full).evaluate
-    assert sum(c is not None for c in walk._checks) >= 0.5 * len(sol.regions)
+    assert sum(fast is not None for fast in walk._floats) >= 0.5 * len(sol.regions)
     rng = np.random.default_rng(1000 * bound + N)
     wander = _wandering(rng, 4000, float(bound), 0.05 * bound, 50)
     uniform = rng.uniform(-1.1 * bound, 1.1 * bound, size=(2000, 2))
     edges = _boundary_points(sol, rng)
-    hints = rng.integers(-1, len(sol.regions), size=len(uniform) + len(edges))
-    hint, cases, inside_by_float = -1, 0, 0
-    for theta in wander:
+    hints = np.concatenate([[-1], rng.integers(-1, len(sol.regions), size=len(uniform) + len(edges))])
+    thetas = np.vstack([wander, uniform, edges])
+    hint, by_float, worst = -1, 0, 0.0
+    for i, theta in enumerate(thetas):
+        if i >= len(wander):
+            hint = int(hints[i - len(wander)])
         (z, r), (z_ref, r_ref) = law(theta, hint), ref(theta, hint)
-        assert r == r_ref and (z is None) == (z_ref is None)
-        assert z is None or np.array_equal(z, z_ref)
-        inside_by_float += r == hint and walk._checks[r] is not None \
-            and walk._checks[r](theta.tolist())
-        hint, cases = r, cases + 1
-    for theta, h in zip(np.vstack([uniform, edges]), hints):
-        (z, r), (z_ref, r_ref) = law(theta, int(h)), ref(theta, int(h))
-        assert r == r_ref and (z is None) == (z_ref is None)
-        assert z is None or np.array_equal(z, z_ref)
-        cases += 1
-    assert len(edges) >= 7 * 3 * len(sol.regions) and inside_by_float > 0.1 * len(wander)
+        assert r == r_ref and (z is None) == (z_ref is None), i
+        fast = walk._floats[hint] if hint >= 0 else None
+        if fast is not None and fast(theta.tolist()) is not None:
+            by_float += 1
+            worst = max(worst, float(np.abs(z - z_ref).max()))
+        elif z is not None:
+            assert np.array_equal(z, z_ref), i
+        hint = r
+    assert worst <= 1e-12
+    assert len(edges) >= 7 * 3 * len(sol.regions) and by_float > 0.1 * len(wander)
 
 
-def test_float_check_never_passes_where_the_stacked_test_fails():
-    """``float_checks`` on random regions (2-3 parameters, coordinates up to 1e3): at points
+def test_float_law_never_passes_where_the_stacked_test_fails():
+    """``float_laws`` on random regions (2-3 parameters, coordinates up to 1e3): at points
     placed exactly at the tolerance of a facet (residual tol + k ulp, k = -4..4) the generated
     test never passes (the margin, ~1e-14 x the coordinates, exceeds these roundings), so it
     cannot pass where numpy's ``E theta - f <= tol`` fails; half a tolerance inside the facet
-    (where numpy passes) it does pass. NaN and inf go to the stacked test (False)."""
-    from companion.theory.point_location import RegionTable, float_checks
+    (where numpy passes) it does pass, with z = K theta + k to 1e-12 relative. NaN and inf go to
+    the stacked test (None)."""
+    from companion.theory.point_location import RegionTable, float_laws
     rng = np.random.default_rng(7)
     passed_at_edge, inside = 0, 0
     for trial in range(60):
         d, scale = int(rng.integers(2, 4)), 10.0 ** rng.integers(0, 4)
         center = rng.uniform(-scale, scale, d)
-        E = rng.normal(size=(d + 2, d))
+        E = rng.normal(size=(4, d))
         E /= np.linalg.norm(E, axis=1, keepdims=True)
         E = np.vstack([E, -E.sum(axis=0, keepdims=True) / np.linalg.norm(E.sum(axis=0))])
         f = E @ center + rng.uniform(0.1, 1.0, len(E)) * scale
         table = RegionTable.from_lists([E], [f])
         V = center + rng.uniform(-2, 2, size=(8, d)) * scale     # a loose bound on the region
-        check = float_checks(table, [V], max_terms=10_000)[0]
-        assert check is not None
-        assert check(center.tolist())
+        K, k = rng.normal(size=(1, 3, d)), rng.normal(size=(1, 3))
+        fast = float_laws(table, [V], K, k)[0]
+        assert fast is not None
+        assert fast(center.tolist()) is not None
         for j in range(len(E)):
             foot = center + (f[j] - E[j] @ center) * E[j]          # on facet j
-            for k in range(-4, 5):
-                theta = foot + (table.tol + k * np.spacing(scale)) * E[j]
-                passed = check(theta.tolist())
-                assert not passed or np.all(E @ theta - f <= table.tol), (trial, j, k)
-                passed_at_edge += passed
+            for kk in range(-4, 5):
+                theta = foot + (table.tol + kk * np.spacing(scale)) * E[j]
+                z = fast(theta.tolist())
+                assert z is None or np.all(E @ theta - f <= table.tol), (trial, j, kk)
+                passed_at_edge += z is not None
             theta = foot + 0.5 * table.tol * E[j]
             if np.all(E @ theta - f <= 0.5 * table.tol):
-                assert check(theta.tolist()), (trial, j)
+                z, ref = fast(theta.tolist()), K[0] @ theta + k[0]
+                assert z is not None, (trial, j)
+                assert np.abs(z - ref).max() <= 1e-12 * (1 + np.abs(K[0]).sum() * scale)
                 inside += 1
         for bad in (np.nan, np.inf, -np.inf):
-            assert not check(np.full(d, bad).tolist())
+            assert fast(np.full(d, bad).tolist()) is None
     assert passed_at_edge == 0 and inside > 60
 
 

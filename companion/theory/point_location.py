@@ -378,7 +378,7 @@ class RegionWalk:
         """``fallback(theta) -> (z, region)``: the answer when the walk finds no region (or no
         hint is given); default (None, -1), i.e. "not found by the walk". ``vertices`` (per
         region, or None) bound each region, which the plain-float hint check of :meth:`law`
-        needs (:func:`float_checks`); without them :meth:`law` uses the stacked products only."""
+        needs (:func:`float_laws`); without them :meth:`law` uses the stacked products only."""
         self.tol = table.tol
         self.max_steps = int(max_steps)
         self.n_regions = table.n_regions
@@ -395,59 +395,24 @@ class RegionWalk:
             M[mp:], c[mp:] = K[r], -k[r]
             apart = (K[r], k[r]) if K.shape[1] == 1 else None
             self._data.append((M, c, mp, list(neighbours[r]) + [OUTSIDE] * (mp - m), apart))
-        self._Kk = list(zip(K, k))
-        self._checks = float_checks(table, vertices) if vertices is not None else \
+        self._floats = float_laws(table, vertices, K, k) if vertices is not None else \
             [None] * self.n_regions
+        #: ``evaluate(theta, hint) -> (z, region)``: the walk by stacked products only, found
+        #: by walking from region ``hint`` (theta a float ndarray (d,)), else ``fallback(theta)``
+        self.evaluate = self._stacked()
 
     def with_fallback(self, fallback: Callable[[np.ndarray], tuple]) -> "RegionWalk":
         """The same walk (shared arrays) answering ``fallback(theta)`` when it finds no region."""
         other = copy.copy(self)
         other.fallback = fallback
+        other.evaluate = other._stacked()
         return other
 
-    def evaluate(self, theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
-        """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
-        ``theta``: a float ndarray (d,). One product per region visited, no loop over facets."""
-        if hint < 0:
-            return self.fallback(theta)
-        try:
-            M, c, m, nb, apart = self._data[hint]
-        except IndexError:
-            return self.fallback(theta)
-        # the hint's check is _walk's loop body, written out: a hit then costs no loop set-up
-        v = M.dot(theta) - c
-        i = v[:m].argmax()
-        if v[i] <= self.tol:
-            return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
-        return self._walk(theta, nb[i])
-
-    def _walk(self, theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
-        data, tol = self._data, self.tol
-        for _ in range(self.max_steps - 1):
-            if r < 0:
-                break
-            M, c, m, nb, apart = data[r]
-            v = M.dot(theta) - c
-            i = v[:m].argmax()
-            if v[i] <= tol:
-                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
-            r = nb[i]
-        return self.fallback(theta)
-
-    def law(self, fallback: Callable[[np.ndarray], tuple] | None = None
-            ) -> Callable[[np.ndarray, int], tuple]:
-        """The control loop's law, ``law(theta, hint) -> (z, region)``: always the answer of
-        :meth:`evaluate` (with ``fallback``, default this walk's), bit for bit, for less.
-
-        A closure over local names (no attribute look-ups), and on the hint region first the
-        plain-float test of :func:`float_checks` where the region has one: when it certifies
-        theta inside, z is ``K_r @ theta + k_r`` (bitwise the stacked product's z, see
-        ``ROW_BLOCK``) and no residual array is built; when it does not (a facet violated, or
-        within its rounding margin of the tolerance), the stacked products decide, exactly as
-        :meth:`evaluate`. ``theta``: a float ndarray (d,)."""
-        data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
-        checks, Kk = self._checks, self._Kk
-        fallback = fallback or self.fallback
+    def _stacked(self) -> Callable[[np.ndarray, int], tuple]:
+        """:meth:`evaluate` for this walk's fallback: a closure over local names (no attribute
+        look-ups), the hint's test written out so that a hit sets up no loop."""
+        data, tol, steps, n, fallback = (self._data, self.tol, self.max_steps, self.n_regions,
+                                         self.fallback)
 
         def walk(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
             for _ in range(steps - 1):
@@ -461,74 +426,107 @@ class RegionWalk:
                 r = nb[i]
             return fallback(theta)
 
-        def law(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+        def evaluate(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+            """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
+            ``theta``: a float ndarray (d,). One product per region visited."""
             if not 0 <= hint < n:
                 return fallback(theta)
-            check = checks[hint]
-            if check is not None and check(theta.tolist()):
-                K, k = Kk[hint]
-                return K.dot(theta) + k, hint
-            # the hint's stacked test is walk's loop body written out: a hit sets up no loop
             M, c, m, nb, apart = data[hint]
             v = M.dot(theta) - c
             i = v[:m].argmax()
             if v[i] <= tol:
                 return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
             return walk(theta, nb[i])
+        return evaluate
+
+    def law(self, fallback: Callable[[np.ndarray], tuple] | None = None
+            ) -> Callable[[np.ndarray, int], tuple]:
+        """The control loop's law, ``law(theta, hint) -> (z, region)``: always the region of
+        :meth:`evaluate` (with ``fallback``, default this walk's), and its z up to rounding.
+
+        On the hint region it first tries the plain-float law of :func:`float_laws` where the
+        region has one: when its test certifies theta inside, it returns z computed in floats
+        (no residual array built); when not (a facet violated, or within its rounding margin
+        of the tolerance), the stacked products decide (:meth:`evaluate`). Without float laws
+        (d > 3, as the autopilot's) the law is :meth:`evaluate` itself, z bitwise
+        ``K_r @ theta + k_r``. ``theta``: a float ndarray (d,)."""
+        stacked = (self if fallback is None else self.with_fallback(fallback)).evaluate
+        floats, n = self._floats, self.n_regions
+        if all(fast is None for fast in floats):
+            return stacked
+
+        def law(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+            if 0 <= hint < n:
+                fast = floats[hint]
+                if fast is not None:
+                    z = fast(theta.tolist())
+                    if z is not None:
+                        return z, hint
+            return stacked(theta, hint)
         return law
 
 
-#: A region's facets are tested in plain Python floats when it has at most this many parameters
-#: and rows x (d + 1) is at most FLOAT_CHECK_TERMS: the test plus ``K theta + k`` then costs less
-#: than the stacked product, subtraction and argmax (measured in docs/mpqp.md: 20 % less per hit
-#: at d = 2, none at d = 4, where it only adds a failed test before the stacked one).
-FLOAT_CHECK_MAX_D = 3
-FLOAT_CHECK_TERMS = 24
+#: Where a region has at most FLOAT_MAX_D parameters, rows x (d + 1) <= FLOAT_FACET_TERMS and
+#: n_z x (d + 1) <= FLOAT_Z_TERMS, its hint test and z are computed in plain Python floats
+#: (:func:`float_laws`): one ``np.array`` call instead of four numpy calls; measured in
+#: docs/mpqp.md. At d = 4 the stacked product is as fast and a failed float test only adds to
+#: a miss, so none is generated there.
+FLOAT_MAX_D = 3
+FLOAT_FACET_TERMS = 24
+FLOAT_Z_TERMS = 40
 
 
-def float_checks(table: RegionTable, vertices: list[np.ndarray | None],
-                 max_terms: int = FLOAT_CHECK_TERMS,
-                 max_d: int = FLOAT_CHECK_MAX_D) -> list[Callable[[list], bool] | None]:
-    """Per region, a generated function ``check(t) -> bool`` (t: theta as a list of floats)
-    that is True only where the stacked product's test ``E_r theta - f_r <= tol`` holds, or
-    None (more than ``max_d`` parameters or ``max_terms`` terms: plain floats would not pay;
-    or no vertices to bound the region).
+def float_laws(table: RegionTable, vertices: list[np.ndarray | None], K: np.ndarray,
+               k: np.ndarray, max_d: int = FLOAT_MAX_D
+               ) -> list[Callable[[list], np.ndarray | None] | None]:
+    """Per region r, a generated function ``law_r(t) -> z or None`` (t: theta as a list of
+    floats) that returns ``z = K_r theta + k_r`` only where the stacked product's test
+    ``E_r theta - f_r <= tol`` holds, else None; or no function (None in the list: more than
+    ``max_d`` parameters, too many terms for plain floats to pay, or no vertices to bound r).
 
-    ``check`` tests ``e_j . t > g_j`` facet by facet with ``g_j = f_j + tol - margin_r``. The
+    The test is ``e_j . t <= g_j`` facet by facet with ``g_j = f_j + tol - margin_r``. The
     margin covers both roundings: a dot product of d terms and a subtraction, in any order and
     with or without fused multiply-adds, are within ``(d + 1) u S`` of the exact value (u the
     unit roundoff, ``S = sum_i |e_ji| |theta_i| + |f_j|``; Higham, Accuracy and Stability of
     Numerical Algorithms, sec. 3.1), and theta passes every facet only inside region r grown by
-    ``tol``, where ``|theta_i| <= B_i`` (the vertices' bound plus 1). So a True here implies
-    numpy's test passes; theta within the margin of a facet's tolerance gets False and goes to
-    the stacked product, which decides as before, as does a NaN (no comparison holds). Generated
-    source: one ``if`` per facet, the coefficients as literals (``repr`` round-trips a float)."""
-    d = table.E.shape[1]
-    if d > max_d:
+    ``tol``, where ``|theta_i| <= B_i`` (the vertices' bound plus 1). So a z here implies
+    numpy's test passes (the same region); theta within the margin of a facet's tolerance gets
+    None and goes to the stacked product, which decides as before, as does a NaN (no
+    comparison holds). z is summed left to right, ``((K_r0 t0 + K_r1 t1) + ...) + k_r``: it
+    differs from numpy's ``K_r @ theta + k_r`` by rounding only, within ``(d + 1) u`` times
+    ``sum |K_r| |theta| + |k_r|``. Generated source: one ``if`` per facet and one expression
+    per entry of z, the coefficients as literals (``repr`` round-trips a float exactly)."""
+    d, nz = table.E.shape[1], K.shape[1]
+    if d > max_d or nz * (d + 1) > FLOAT_Z_TERMS:
         return [None] * table.n_regions
     u = np.finfo(float).eps / 2
     src, names = [], []
     for r in range(table.n_regions):
         a, b = table.offsets[r], table.offsets[r + 1]
         V = vertices[r] if r < len(vertices) else None
-        if V is None or len(V) == 0 or (b - a) * (d + 1) > max_terms:
+        if V is None or len(V) == 0 or (b - a) * (d + 1) > FLOAT_FACET_TERMS:
             names.append(None)
             continue
         E, f = table.E[a:b], table.f[a:b]
         bound = np.abs(V).max(axis=0) + 1.0
         scale = float((np.abs(E) @ bound + np.abs(f)).max()) + table.tol
         margin = 4.0 * (d + 2) * u * scale
-        args = ", ".join(f"t{i}" for i in range(d))
-        lines = [f"def _r{r}(t):", f"    {args}, = t"]
+        lines = [f"def _r{r}(t):", f"    {', '.join(f't{i}' for i in range(d))}, = t"]
         for e, g in zip(E.tolist(), (f + table.tol - margin).tolist()):
-            terms = " + ".join(f"{c!r} * t{i}" for i, c in enumerate(e))
-            lines.append(f"    if not {terms} <= {g!r}:\n        return False")
-        lines.append("    return True")
+            lines.append(f"    if not {_affine(e, None)} <= {g!r}:\n        return None")
+        z = ", ".join(_affine(row, c) for row, c in zip(K[r].tolist(), k[r].tolist()))
+        lines.append(f"    return _array([{z}], _float)")
         src.append("\n".join(lines))
         names.append(f"_r{r}")
-    space: dict = {}
-    exec(compile("\n\n".join(src), "<float_checks>", "exec"), space)
+    space: dict = {"_array": np.array, "_float": float}
+    exec(compile("\n\n".join(src), "<float_laws>", "exec"), space)
     return [space[name] if name else None for name in names]
+
+
+def _affine(row: list[float], const: float | None) -> str:
+    """``row . t (+ const)`` as Python source, the floats as exact literals."""
+    terms = " + ".join(f"{c!r} * t{i}" for i, c in enumerate(row))
+    return terms if const is None else f"{terms} + {const!r}"
 
 
 def _not_found(theta: np.ndarray) -> tuple[None, int]:
