@@ -12,7 +12,9 @@ file loads and evaluates without scipy or a QP solver):
 * :class:`RegionWalk`, the control loop's hot path: from the previous step's region, one stacked
   product per region gives the facet test and the affine law together, and a miss walks to the
   neighbour across the most violated facet (:func:`facet_neighbours`, computed once at load);
-  the tree or the table decides only when the walk finds no region.
+  the tree or the table decides only when the walk finds no region. For d <= 3 its
+  :meth:`RegionWalk.law` first tries the hint region by generated plain-float Python
+  (:func:`float_laws`: the same region, z to rounding, one numpy call instead of four).
 
 All return ``-1`` ("outside") for parameters in no region. A parameter on a shared boundary
 belongs to the first region (lowest index) that holds it up to the tolerance ``tol`` (with a
