@@ -11,8 +11,8 @@ Loops (first table):
 - step + state: plus reading the truth (``FDMState``) every frame;
 - hold-trim: the bridge loop with sensors and every MAVLink message encoded and sent, no peer;
 - lockstep: the bridge as a separate process (``python -m sim_bridge``), this process answering
-  every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (``sim_bridge.lockstep_client``, lean: it
-  pymavlink-decodes each frame's HIL_SENSOR, CRC checked, and packs the answer).
+  every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (``sim_bridge.lockstep_client``, lean: it reads
+  each frame's HIL_SENSOR time, CRC checked, and packs the answer).
   Twice: both sides waiting as they do by default (spinning ``lockstep.spin_s`` before
   sleeping, ``contract.wait``), and both sleeping in ``poll()`` at once (``--lockstep-spin 0``).
 
@@ -126,8 +126,8 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     (bytes) of a frame's datagram and of the answer.
 
     Bridge: physics step, state read, sensors + encoding of the frame's messages (nothing
-    sent), decoding the answer, setting the controls. Client: finding and decoding the frame's
-    HIL_SENSOR, building and encoding the answer."""
+    sent), decoding the answer, setting the controls. Client: finding the frame's HIL_SENSOR and
+    reading its time (CRC checked, the lean client's path), building and encoding the answer."""
     from sim_bridge.bridge import start_vehicle
     from sim_bridge.frames import FrameEncoder
     from sim_bridge.lockstep_client import LockstepClient, hil_sensor_frames
@@ -166,8 +166,8 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     t["answer decode"] = _cpu_us(lambda a: decode_plain_v2(decoder, a), answers)
     t["set controls"] = _cpu_us(fdm.set_controls, commands)
     t["physics step"] = _cpu_us(lambda k: fdm.step(), ks)
-    t["client: HIL_SENSOR decode"] = _cpu_us(
-        lambda d: parser.decode(bytearray(hil_sensor_frames(d)[-1])), link.datagrams)
+    t["client: HIL_SENSOR time (CRC checked)"] = _cpu_us(
+        lambda d: client._messages(parser, d), link.datagrams)
     t["client: answer encode"] = _cpu_us(answer, sensors)
     sizes = (sum(map(len, link.datagrams)) // frames, sum(map(len, answers)) // frames)
     client.close()

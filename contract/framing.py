@@ -11,9 +11,10 @@ judges it.
 from __future__ import annotations
 
 import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_plain_v2"]
+__all__ = ["split_plain_v2", "decode_plain_v2", "frame_crc", "crc_ok"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
 _V2_OVERHEAD = mavlink2.HEADER_LEN_V2 + 2
@@ -50,3 +51,16 @@ def decode_plain_v2(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink
     mav.total_bytes_received += len(data)
     mav.total_packets_received += len(msgs)
     return msgs
+
+
+def frame_crc(body: bytes, crc_extra: int) -> int:
+    """MAVLink's checksum of a frame: CRC-16/MCRF4XX (X.25, initial 0xFFFF) over ``body`` (the
+    header after the magic byte, then the payload) followed by the message's CRC extra byte."""
+    return mcrf4xx(body + bytes((crc_extra,)), 0xFFFF)
+
+
+def crc_ok(frame: bytes, crc_extra: int) -> bool:
+    """True if a plain MAVLink 2 frame (one of :func:`split_plain_v2`'s) carries the checksum
+    of its bytes for a message with ``crc_extra``: what pymavlink's decode checks first."""
+    end = len(frame) - 2
+    return frame_crc(frame[1:end], crc_extra) == frame[end] | frame[end + 1] << 8

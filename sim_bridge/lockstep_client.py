@@ -5,22 +5,24 @@ address from the first datagram, and answers each new HIL_SENSOR frame with one
 HIL_ACTUATOR_CONTROLS echoing its ``time_usec`` (lockstep flag set, armed). It can keep the raw
 payload bytes of every message it receives, per message type, to compare runs byte for byte.
 
-Unless it keeps messages or has an ``on_message`` callback it is lean, as a peer that uses only
-HIL_SENSOR would be: it walks the datagram's MAVLink 2 frames by their length bytes and decodes
-(pymavlink, CRC checked) only the HIL_SENSOR frames; a datagram it cannot walk exactly (a bad
-length, garbage) goes to the full parser. The answer is packed with the bridge's encoder
-(``sim_bridge.mavlink_io.encode``: the bytes pymavlink's ``pack`` gives).
+Unless it keeps messages or has an ``on_message`` callback it is lean, as a peer that needs only
+each frame's time would be: it walks the datagram's MAVLink 2 frames by their length bytes and,
+of the HIL_SENSOR frames only, checks the CRC and reads ``time_usec`` (the payload's first field);
+a datagram it cannot walk exactly (a bad length, garbage) goes to the full parser. The answer
+is packed with the bridge's encoder (``sim_bridge.mavlink_io.encode``: the bytes pymavlink's
+``pack`` gives).
 """
 from __future__ import annotations
 
 import select
 import socket
+import struct
 import time
 from collections import defaultdict
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import contract.mavlink as contract
-from contract.framing import split_plain_v2
+from contract.framing import crc_ok, split_plain_v2
 from contract.wait import DEFAULT_SPIN_S, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_bridge.mavlink_io import encode
@@ -28,6 +30,9 @@ from sim_bridge.mavlink_io import encode
 __all__ = ["LockstepClient", "hil_sensor_frames"]
 
 _HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+_HIL_SENSOR_CRC_EXTRA = mavlink2.MAVLink_hil_sensor_message.crc_extra
+#: time_usec, HIL_SENSOR's first payload field (a trailing-zero cut payload is padded back)
+_TIME_USEC = struct.Struct("<Q")
 
 
 def hil_sensor_frames(data: bytes) -> list[bytes] | None:
@@ -38,6 +43,15 @@ def hil_sensor_frames(data: bytes) -> list[bytes] | None:
     if frames is None:
         return None
     return [f for f in frames if f[7] == _HIL_SENSOR_ID and not f[8] and not f[9]]
+
+
+class SensorStamp(NamedTuple):
+    """A HIL_SENSOR of which the lean client read only the time (its CRC checked)."""
+    time_usec: int
+
+    @staticmethod
+    def get_type() -> str:
+        return "HIL_SENSOR"
 
 
 class LockstepClient:
@@ -86,17 +100,13 @@ class LockstepClient:
         self.answers += 1
 
     def _messages(self, parser: mavlink2.MAVLink, data: bytes) -> list:
-        """The messages of a datagram the client looks at (lean: its HIL_SENSORs only)."""
+        """The messages of a datagram the client looks at (lean: the stamps of its HIL_SENSORs
+        whose CRC holds; a corrupted frame has nothing to answer)."""
         if not (self.keep or self.on_message):
             frames = hil_sensor_frames(data)
             if frames is not None:
-                out = []
-                for f in frames:
-                    try:
-                        out.append(parser.decode(bytearray(f)))
-                    except mavlink2.MAVError:
-                        pass                   # a corrupted frame: nothing to answer
-                return out
+                return [SensorStamp(_TIME_USEC.unpack_from(f[10:-2] + bytes(8))[0])
+                        for f in frames if crc_ok(f, _HIL_SENSOR_CRC_EXTRA)]
         return parser.parse_buffer(data) or []
 
     def serve(self, until_usec: int | None = None, idle_timeout_s: float = 5.0) -> None:

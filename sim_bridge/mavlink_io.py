@@ -24,10 +24,9 @@ from dataclasses import dataclass, fields
 from typing import Callable
 
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
-from contract.framing import decode_plain_v2
+from contract.framing import decode_plain_v2, frame_crc
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
 from contract.wait import wait_readable
-from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values"]
@@ -93,7 +92,7 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
                         msg_id & 0xFFFF, msg_id >> 16)
     mav.seq = (mav.seq + 1) % 256
     body = head[1:] + payload
-    return head[:1] + body + _CRC.pack(mcrf4xx(body + bytes((cls.crc_extra,)), 0xFFFF))
+    return head[:1] + body + _CRC.pack(frame_crc(body, cls.crc_extra))
 
 
 @dataclass
@@ -173,13 +172,11 @@ class MavlinkLink:
         """The valid, known messages of the next datagram that arrives within ``timeout_s``
         (0: only one already queued); [] if none came (or it held none). The first ``spin_s``
         of the wait spins (:func:`contract.wait.wait_readable`: lockstep)."""
+        if timeout_s > 0.0 and not wait_readable(self._poll, timeout_s, spin_s):
+            return []
         got = self._recv()
         if got is None:
-            if timeout_s <= 0.0 or not wait_readable(self._poll, timeout_s, spin_s):
-                return []
-            got = self._recv()
-            if got is None:
-                return []
+            return []
         data, peer = got
         self.counters.rx_datagrams += 1
         if self.target is None:
