@@ -48,7 +48,7 @@ def page(tmp_path_factory) -> str:
 
 
 def test_page_has_every_section_and_the_command(page):
-    assert f"mpflight bench --quick -o " in page
+    assert "mpflight bench --quick -o " in page
     s = sections(page)            # raises StopIteration if a heading is missing
     machine = dict(tables(s["## Machine and versions"])[0])
     assert int(machine["cores"]) >= 1 and machine["Python"].count(".") == 2
