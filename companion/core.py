@@ -41,7 +41,7 @@ from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
 from companion.link.gcs import GcsLink
-from companion.link.params import Registry
+from companion.link.params import EST_TYPES, Registry
 from companion.link.vehicle import Home, Mode, Telemetry
 from companion.link.wire import make_mav, mavlink2, pack
 from companion.measure import Measurements
@@ -105,6 +105,10 @@ class Core:
         self.wind = wind
         self.log = log
         self.registry = registry if registry is not None else Registry()
+        if hasattr(wind, "reconfigure"):      # EST_TYPE / EST_HORIZON say what is running
+            self.registry.set("EST_TYPE", float(EST_TYPES.index(wind.name)))
+            self.registry.set("EST_HORIZON", float(wind.horizon))
+        self.registry.on_change(self._on_param)
         self.link = GcsLink(lambda v: Navigator(v, self.registry, config.home),
                             validate=validate_mission, registry=self.registry,
                             signing_key=config.signing_key, home_item=config.home_item)
@@ -445,6 +449,18 @@ class Core:
             self.log.location("/truth/location", lat, lon, alt, t)
         elif kind == "WIND_COV":
             self.log.truth("wind", {"wind_ned_mps": [msg.wind_x, msg.wind_y, msg.wind_z]}, t)
+
+    def _on_param(self, name: str, value: float) -> None:
+        """EST_TYPE and EST_HORIZON switch the running wind estimator (it restarts from its
+        prior); the other parameters are the navigator's (``Navigator._on_param``)."""
+        if name not in ("EST_TYPE", "EST_HORIZON") or not hasattr(self.wind, "reconfigure"):
+            return
+        kind = EST_TYPES[int(self.registry.get("EST_TYPE"))]
+        horizon = int(self.registry.get("EST_HORIZON"))
+        if self.wind.reconfigure(kind, horizon):
+            what = f"{kind.upper()}" + (f", horizon {horizon}" if kind == "mhe" else "")
+            self.nav.vehicle.statustext(M.MAV_SEVERITY_INFO, f"Wind estimator {what}: restarted")
+            self._event("wind_estimator", estimator=kind, horizon=horizon, parameter=name)
 
     def _event(self, event: str, **fields: Any) -> None:
         """A ``/companion/event`` record (docs/topics.md)."""

@@ -12,16 +12,31 @@ from typing import Any
 
 import numpy as np
 
-from companion.flight.wind import WindEstimator
+from companion.flight.wind import WindConfig, WindEstimator
 from companion.measure import DIFF_PRESSURE_UPDATED, Measurements
 
 
 class EstimatorWindSource:
-    """``WindSource`` over a :class:`WindEstimator` of kind ``"mhe"`` or ``"kf"``."""
+    """``WindSource`` over a :class:`WindEstimator` of kind ``"mhe"`` or ``"kf"``, the MHE
+    over ``horizon`` steps (``WindConfig.horizon``)."""
 
-    def __init__(self, kind: str) -> None:
-        self.name = kind
-        self.estimator = WindEstimator(estimator=kind)
+    def __init__(self, kind: str, horizon: int = WindConfig.horizon) -> None:
+        self._start(kind, int(horizon))
+
+    def _start(self, kind: str, horizon: int) -> None:
+        self.name, self.horizon = kind, horizon
+        self.estimator = WindEstimator(estimator=kind, horizon=horizon)
+
+    def reconfigure(self, kind: str, horizon: int) -> bool:
+        """Switch to a new estimator of ``kind`` over ``horizon`` (the GCS parameters EST_TYPE
+        and EST_HORIZON); True if that restarted it (a new kind, or a new MHE horizon): it
+        starts from its prior, as at take-off, and estimates again after its first fixes."""
+        horizon = int(horizon)
+        if kind == self.name and (kind != "mhe" or horizon == self.horizon):
+            self.horizon = horizon
+            return False
+        self._start(kind, horizon)
+        return True
 
     def on_frame(self, meas: Measurements, kinds: frozenset[str]) -> None:
         t = meas.time_us * 1e-6

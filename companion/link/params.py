@@ -95,8 +95,8 @@ def default_params() -> list[Param]:
         Param("MPC_R_AIL", REAL32, 1.0, 1e-4, 1e4, "1", "MPC weight: aileron move"),
         Param("MPC_R_RUD", REAL32, 1.0, 1e-4, 1e4, "1", "MPC weight: rudder move"),
         Param("MPC_R_THR", REAL32, 1.0, 1e-4, 1e4, "1", "MPC weight: throttle move"),
-        Param("EST_TYPE", INT32, 0, 0, 1, "enum", "wind estimator: 0 MHE, 1 Kalman filter"),
-        Param("EST_HORIZON", INT32, 10, 2, 100, "steps", "MHE estimation horizon"),
+        Param("EST_TYPE", INT32, 0, 0, 1, "enum", "wind estimator: 0 MHE, 1 Kalman filter (switches the running one)"),
+        Param("EST_HORIZON", INT32, 10, 2, 100, "steps", "MHE estimation horizon (restarts a running MHE)"),
         Param("FS_GCS_ACTION", INT32, 0, 0, 1, "enum",
               "on GCS heartbeat loss: 0 continue mission, 1 RTL (docs/robustness.md)"),
         Param("FS_GCS_TIMEOUT", REAL32, 20.0, 1.0, 600.0, "s",
@@ -105,6 +105,10 @@ def default_params() -> list[Param]:
 
 
 ChangeCallback = Callable[[str, float], None]
+
+
+#: the wind estimators by EST_TYPE value (``companion.core.Core`` switches them)
+EST_TYPES = ("mhe", "kf")
 
 
 class Registry:
