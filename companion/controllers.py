@@ -39,6 +39,10 @@ class MpcController:
                 "build_seconds": info.seconds, "built_now": info.built,
                 "config": self.autopilot.config.digest()}
 
+    def retune(self, multipliers: dict[str, float]) -> dict[str, bool]:
+        """The GCS's ``MPC_*`` weight multipliers (``Autopilot.retune``)."""
+        return self.autopilot.retune(multipliers)
+
     def step(self, dt: float, meas: Measurements, nav: NavState, setpoint: GuidanceOutput,
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
         from companion.flight.autopilot import Setpoint

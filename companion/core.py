@@ -452,7 +452,11 @@ class Core:
 
     def _on_param(self, name: str, value: float) -> None:
         """EST_TYPE and EST_HORIZON switch the running wind estimator (it restarts from its
-        prior); the other parameters are the navigator's (``Navigator._on_param``)."""
+        prior); the MPC_* weights retune the autopilot (``MpcController.retune``); the other
+        parameters are the navigator's (``Navigator._on_param``)."""
+        if name.startswith("MPC_"):
+            self._retune_controller(name)
+            return
         if name not in ("EST_TYPE", "EST_HORIZON") or not hasattr(self.wind, "reconfigure"):
             return
         kind = EST_TYPES[int(self.registry.get("EST_TYPE"))]
@@ -461,6 +465,18 @@ class Core:
             what = f"{kind.upper()}" + (f", horizon {horizon}" if kind == "mhe" else "")
             self.nav.vehicle.statustext(M.MAV_SEVERITY_INFO, f"Wind estimator {what}: restarted")
             self._event("wind_estimator", estimator=kind, horizon=horizon, parameter=name)
+
+    def _retune_controller(self, name: str) -> None:
+        if not hasattr(self.controller, "retune"):
+            return
+        weights = {p.name: self.registry.get(p.name) for p in self.registry.params
+                   if p.name.startswith("MPC_")}
+        for axis, online in self.controller.retune(weights).items():
+            self.nav.vehicle.statustext(
+                M.MAV_SEVERITY_INFO, f"MPC {axis}: " + ("online (new weights)" if online
+                                                         else "explicit law again"))
+            self._event("mpc_weights", axis=axis, online=online, parameter=name,
+                        weights=weights)
 
     def _event(self, event: str, **fields: Any) -> None:
         """A ``/companion/event`` record (docs/topics.md)."""

@@ -160,7 +160,7 @@ def test_mavproxy_flies_the_default_waypoints_through_mpflight_sitl(tmp_path):
             print("MAVProxy printed (last 40 lines):\n" + "\n".join(mp.lines[-40:]))
     assert mp.proc.poll() is not None
     mission = load_mission(WAYPOINTS)
-    assert out["param_count"] == 20 and out["cruise"] == 23.0
+    assert out["param_count"] == 19 and out["cruise"] == 23.0
     rows = _wpl_rows(WAYPOINTS)
     assert out["loaded"] == len(rows) == 8 and out["upload_ack"] == "ACCEPTED"
     # ArduPilot numbering: the download's item 0 is home (GLOBAL, AMSL), then the file's rows

@@ -98,7 +98,7 @@ def test_mavsdk_flies_the_default_plan_through_mpflight_sitl(tmp_path):
         out = asyncio.run(asyncio.wait_for(_session(client_port), timeout=SESSION_WALL_S))
     mission = load_mission(PLAN)
     # parameters: the vehicle's whole table (docs/gcs.md), read as floats
-    assert len(out["params"]) == 20 and out["cruise"] == 23.0
+    assert len(out["params"]) == 19 and out["cruise"] == 23.0
     # MAVSDK's own .plan importer: 7 items, item 0 the first waypoint (no home item)
     imported, downloaded = out["imported"], out["downloaded"]
     assert len(imported) == len(mission.items) == 7

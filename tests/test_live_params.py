@@ -73,3 +73,55 @@ def test_the_parameters_read_the_estimator_the_companion_started_with():
     from companion.wind_source import EstimatorWindSource
     core = Core(PidController(), wind=EstimatorWindSource("kf", 15))
     assert core.registry.get("EST_TYPE") == 1 and core.registry.get("EST_HORIZON") == 15
+
+
+def test_a_weight_multiplier_solves_its_axis_online_with_the_new_weights_and_back():
+    import numpy as np
+    from companion.flight.autopilot import (Autopilot, Setpoint, longitudinal_mpc,
+                                            scaled_weights)
+    from companion.flight.state import STATE_NAMES
+    from companion.theory.mpc import OnlineMPC
+
+    ap = Autopilot.load(log=open("/dev/null", "w"))
+    x = np.array([ap.model.trim[n] for n in STATE_NAMES])
+    ref = Setpoint(airspeed=23.0, altitude=ap.model.trim["h"] + 2.0, bank=0.05)  # no limit active
+    built = ap.step(x, ref)
+    assert not built.lon.fallback and not built.lat.fallback       # the explicit laws
+    assert ap.retune({"MPC_Q_ALT": 4.0}) == {"lon": True}
+    assert ap.retune({"MPC_Q_ALT": 4.0}) == {"lon": True}          # (a new twin, same weights)
+    cmd = ap.step(x, ref)
+    assert cmd.lon.fallback and cmd.lon.region == -1 and not cmd.lat.fallback
+    # the longitudinal input is the online solution of the MPC whose altitude weight is x4 ...
+    mpc = longitudinal_mpc(ap.model, scaled_weights(ap.config, {"MPC_Q_ALT": 4.0}))
+    theta = cmd.lon.theta
+    du = np.clip(mpc.first_input(OnlineMPC(mpc).solve(theta), theta), ap.lon.u_lo, ap.lon.u_hi)
+    assert np.allclose(cmd.lon.u, ap.lon.u_trim + du, atol=1e-9)
+    # ... which is not what the built weights give at the same parameter
+    z0 = ap.lon.law.twin.solve(theta)
+    du0 = np.clip(ap.lon.mpc.first_input(z0, theta), ap.lon.u_lo, ap.lon.u_hi)
+    assert np.abs(du - du0).max() > 1e-4
+    assert ap.retune({"MPC_Q_ALT": 1.0}) == {"lon": False}         # back at the build's weights
+    assert not ap.step(x, ref).lon.fallback
+
+
+def test_mpc_weight_parameter_over_mavlink_moves_the_axis_online_and_the_flight_goes_on(sitl):
+    gcs = sitl(seed=4)
+    gcs.fly(DEFAULT_MISSION)
+    gcs.wait_message("GLOBAL_POSITION_INT", lambda m: gcs.sim_time_s >= 20.0, timeout=30)
+    t_set = gcs.sim_time_s
+    _param_set(gcs, "MPC_R_AIL", 3.0)
+    assert gcs.wait_statustext(r"^MPC lat: online \(new weights\)$", timeout=5)
+    gcs.wait_waypoint(1, max_dist=60, timeout=120)              # it still flies the mission
+    t_reached = gcs.sim_time_s
+    _param_set(gcs, "MPC_R_AIL", 1.0)
+    assert gcs.wait_statustext(r"^MPC lat: explicit law again$", timeout=5)
+    t_back = gcs.sim_time_s
+    gcs.wait_message("GLOBAL_POSITION_INT", lambda m: gcs.sim_time_s >= t_back + 5, timeout=15)
+    gcs.close()
+    out = [(m.log_time_ns * 1e-9, json.loads(m.data)) for m in open_log(gcs.log).messages(
+        "/mpc/output")]
+    lat = [(t, r["source"]) for t, r in out if r["controller"] == "mpc_lat"]
+    lon = {r["source"] for t, r in out if r["controller"] == "mpc_lon" and t > t_set + 0.2}
+    assert {s for t, s in lat if t_set + 0.2 < t < t_reached} == {"online"}
+    assert {s for t, s in lat if t > t_back + 0.2} == {"explicit"}
+    assert lon == {"explicit"}                                    # the other axis unchanged

@@ -56,7 +56,7 @@ import os
 import sys
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -165,6 +165,25 @@ class Command:
                         "infeasible": ax.infeasible, "slack": ax.slack,
                         "solve_time_s": ax.solve_time_s})
         return out
+
+
+#: the GCS parameters that scale the autopilot's weights: name -> (AutopilotConfig field, index
+#: in the MPC state or input order of the module docstring)
+WEIGHT_PARAMS = {
+    "MPC_Q_AIRSPD": ("lon_Q", 0), "MPC_Q_ALT": ("lon_Q", 4),
+    "MPC_R_ELEV": ("lon_R", 0), "MPC_R_THR": ("lon_R", 1),
+    "MPC_Q_ROLL": ("lat_Q", 3), "MPC_R_AIL": ("lat_R", 0), "MPC_R_RUD": ("lat_R", 1),
+}
+
+
+def scaled_weights(cfg: "AutopilotConfig", multipliers: dict[str, float]) -> "AutopilotConfig":
+    """``cfg`` with each weight of :data:`WEIGHT_PARAMS` times its multiplier (1: as built)."""
+    fields: dict[str, list[float]] = {}
+    for name, m in multipliers.items():
+        key, i = WEIGHT_PARAMS[name]
+        weights = fields.setdefault(key, list(getattr(cfg, key)))
+        weights[i] *= float(m)
+    return replace(cfg, **{k: tuple(v) for k, v in fields.items()})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -292,6 +311,19 @@ class Axis:
         #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
         #: from the last region, the table scan when it finds none (faster here than the tree)
         self.evaluate = solution.hinted("table")
+        #: (mpc, its online twin) when retuned to weights the explicit law was not built for
+        self.retuned = None
+
+    def retune(self, mpc) -> bool:
+        """From now on solve every step online with ``mpc`` (the same MPC with other weights:
+        the explicit law holds only for the weights it was built for); None: the explicit law
+        again. True if that changed what solves this axis."""
+        from companion.theory.mpc import OnlineMPC
+        if mpc is None and self.retuned is None:
+            return False
+        self.retuned = None if mpc is None else (mpc, OnlineMPC(mpc))
+        self._hint = -1
+        return True
 
     def step(self, x: np.ndarray, d: np.ndarray) -> AxisResult:
         """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs.
@@ -302,13 +334,18 @@ class Axis:
         t0 = time.perf_counter()
         theta = np.concatenate((x, d))
         finite = math.isfinite(theta.dot(self._zero_theta))
-        z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
-        if region >= 0:
-            self._hint = region
-        elif finite:
-            z = self.law.twin.solve(theta)
+        mpc = self.mpc
+        if self.retuned is not None:               # other weights: online, every step
+            mpc, twin = self.retuned
+            z, region = (twin.solve(theta) if finite else None), -1
+        else:
+            z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
+            if region >= 0:
+                self._hint = region
+            elif finite:
+                z = self.law.twin.solve(theta)
         infeasible = z is None or not math.isfinite(z.dot(self._zero_z))
-        du = self._last if infeasible else self.mpc.first_input(z, theta)
+        du = self._last if infeasible else mpc.first_input(z, theta)
         slack = 0.0 if infeasible else float(z[-1])
         clipped_du = np.minimum(np.maximum(du, self.u_lo), self.u_hi)
         clipped = max(map(abs, (clipped_du - du).tolist())) > 1e-9
@@ -410,6 +447,21 @@ class Autopilot:
         lon = Axis("lon", mpcs["lon"], sols["lon"], np.array([trim[n] for n in LON_INPUTS]))
         lat = Axis("lat", mpcs["lat"], sols["lat"], np.array([trim[n] for n in LAT_INPUTS]))
         return cls(model, cfg, lon, lat, info)
+
+    def retune(self, multipliers: dict[str, float]) -> dict[str, bool]:
+        """Scale the weights by the GCS's ``MPC_*`` multipliers (:data:`WEIGHT_PARAMS`; all 1:
+        the weights the explicit laws were built for). An axis whose weights then differ is
+        solved online (its twin, piqp) with them every step, since an explicit law holds for
+        its own weights only; back at the built weights it uses its explicit law again.
+        Returns {axis name: solved online} for the axes that changed."""
+        cfg = scaled_weights(self.config, multipliers)
+        changed = {}
+        for axis, build, keys in ((self.lon, longitudinal_mpc, ("lon_Q", "lon_R")),
+                                  (self.lat, lateral_mpc, ("lat_Q", "lat_R"))):
+            same = all(getattr(cfg, k) == getattr(self.config, k) for k in keys)
+            if axis.retune(None if same else build(self.model, cfg)):
+                changed[axis.name] = not same
+        return changed
 
     def reset(self) -> None:
         """Forget the integrators and the last inputs (a new flight or a mode change)."""
