@@ -108,6 +108,7 @@ class Core:
         if hasattr(wind, "reconfigure"):      # EST_TYPE / EST_HORIZON say what is running
             self.registry.set("EST_TYPE", float(EST_TYPES.index(wind.name)))
             self.registry.set("EST_HORIZON", float(wind.horizon))
+        self._restoring = False
         self.registry.on_change(self._on_param)
         self.link = GcsLink(lambda v: Navigator(v, self.registry, config.home),
                             validate=validate_mission, registry=self.registry,
@@ -349,10 +350,12 @@ class Core:
         return VehicleState(tuple(nav.items), None if h is None else (h.lat_deg, h.lon_deg,
                                                                      h.alt_amsl_m),
                             max(v.mission_seq, 0) if nav.items else 0, nav.jump_counters(),
-                            v.armed, v.mode.name, nav.completed, clean_exit, self.now_us)
+                            v.armed, v.mode.name, nav.completed, clean_exit, self.now_us,
+                            {p.name: self.registry.get(p.name) for p in self.registry.params
+                             if self.registry.get(p.name) != p.default})
 
     def _save_state(self, clean_exit: bool = False) -> None:
-        if self.store is None:
+        if self.store is None or self._restoring:
             return
         try:
             self.store.write(self.vehicle_state(clean_exit), force=clean_exit)
@@ -374,6 +377,7 @@ class Core:
         sensor frame arrives. An explicit home (``CoreConfig.home``) wins over the store's
         only after a clean exit."""
         nav, v = self.nav, self.nav.vehicle
+        refused = self._restore_params(state.params)
         if state.home is not None and (not state.clean_exit or self.config.home is None):
             v.set_home(Home(*state.home))
         if state.items:
@@ -394,10 +398,29 @@ class Core:
             what = f"mode {v.mode.name}, {'armed' if v.armed else 'disarmed'}"
         text = f"Restored {len(state.items)} mission items: {what}"
         v.statustext(M.MAV_SEVERITY_INFO, text)
+        if state.params:
+            kept = len(state.params) - len(refused)
+            v.statustext(M.MAV_SEVERITY_INFO if not refused else M.MAV_SEVERITY_WARNING,
+                         f"Restored {kept} parameters" + (f", refused {' '.join(refused)}"
+                                                          if refused else ""))
         self.counters["state_restored"] += 1
-        self._event("state_restored", text=text, store=source, clean_exit=state.clean_exit)
+        self._event("state_restored", text=text, store=source, clean_exit=state.clean_exit,
+                    params=state.params, params_refused=refused)
         if self.store is not None:
             self._save_state()
+
+    def _restore_params(self, params: dict[str, float]) -> list[str]:
+        """Set the stored parameters as a GCS would (their effects follow: a new estimator, a
+        retuned axis); returns the names refused (unknown here, or out of range)."""
+        refused = []
+        self._restoring = True      # no store writes from the callbacks of a half-restored state
+        try:
+            for name, value in params.items():
+                if name not in self.registry or self.registry.set(name, value) is not None:
+                    refused.append(name)
+        finally:
+            self._restoring = False
+        return refused
 
     def store_refused(self, reason: str) -> None:
         """The store file found at start was refused (``reason`` names the file and key)."""
@@ -453,7 +476,9 @@ class Core:
     def _on_param(self, name: str, value: float) -> None:
         """EST_TYPE and EST_HORIZON switch the running wind estimator (it restarts from its
         prior); the MPC_* weights retune the autopilot (``MpcController.retune``); the other
-        parameters are the navigator's (``Navigator._on_param``)."""
+        parameters are the navigator's (``Navigator._on_param``). Every change is stored
+        (``companion.store``: a restarted companion keeps it)."""
+        self._save_state()
         if name.startswith("MPC_"):
             self._retune_controller(name)
             return

@@ -11,7 +11,9 @@ the mission:
   counters as they stand at the current item (``{"<item index>": repeats left, -1 forever}``);
 - ``armed``, ``mode`` (a ``companion.link.vehicle.Mode`` name), ``completed`` (mission done);
 - ``clean_exit``: true when the companion stopped on purpose (SIGTERM/SIGINT/--duration);
-- ``sim_time_us``: the simulation time of the write (for people reading the file; not used).
+- ``sim_time_us``: the simulation time of the write (for people reading the file; not used);
+- ``params``: the GCS parameters that differ from their defaults, ``{"NAME": value}``, as
+  ArduPilot keeps its parameters in EEPROM (optional: files written before it have none).
 
 :func:`save` writes atomically (a temporary file in the same directory, then ``os.replace``),
 so a reader (or a companion killed mid-write) sees the old file or the new one, never a mix. It
@@ -62,6 +64,7 @@ class VehicleState:
     completed: bool = False
     clean_exit: bool = False
     sim_time_us: int = 0
+    params: dict[str, float] = field(default_factory=dict)
 
     def resumes_flight(self) -> bool:
         """True when a restart should fly on: armed in AUTO and not stopped on purpose."""
@@ -88,7 +91,8 @@ def to_json(state: VehicleState) -> dict[str, Any]:
             "current": int(state.current),
             "jumps_left": {str(k): int(v) for k, v in sorted(state.jumps_left.items())},
             "armed": bool(state.armed), "mode": state.mode, "completed": bool(state.completed),
-            "clean_exit": bool(state.clean_exit), "sim_time_us": int(state.sim_time_us)}
+            "clean_exit": bool(state.clean_exit), "sim_time_us": int(state.sim_time_us),
+            "params": {k: float(v) for k, v in sorted(state.params.items())}}
 
 
 def save(path: str | Path, state: VehicleState) -> None:
@@ -160,7 +164,7 @@ def _parse(path: Path, doc: Any) -> VehicleState:
         raise StoreError(path, "mode", f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     state = VehicleState(items, home, current, jumps, _get(path, doc, "armed", bool), mode,
                          _get(path, doc, "completed", bool), _get(path, doc, "clean_exit", bool),
-                         _get(path, doc, "sim_time_us", int))
+                         _get(path, doc, "sim_time_us", int), _params(path, doc.get("params", {})))
     _check_mission(path, items)
     return state
 
@@ -210,6 +214,17 @@ def _home(path: Path, d: Any) -> tuple[float, float, float] | None:
                                                   f"{json.dumps(v)[:40]}")
         out.append(float(v))
     return tuple(out)
+
+
+def _params(path: Path, d: Any) -> dict[str, float]:
+    """The stored parameter values (names are checked against the registry on restore)."""
+    if not isinstance(d, dict):
+        raise StoreError(path, "params", f"expected an object, got {json.dumps(d)[:40]}")
+    for name, v in d.items():
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+            raise StoreError(path, f"params.{name}", f"expected a number, got "
+                                                    f"{json.dumps(v)[:40]}")
+    return {name: float(v) for name, v in d.items()}
 
 
 def _jumps(path: Path, d: dict, items: tuple[MissionItem, ...]) -> dict[int, int]:

@@ -125,3 +125,41 @@ def test_mpc_weight_parameter_over_mavlink_moves_the_axis_online_and_the_flight_
     assert {s for t, s in lat if t_set + 0.2 < t < t_reached} == {"online"}
     assert {s for t, s in lat if t > t_back + 0.2} == {"explicit"}
     assert lon == {"explicit"}                                    # the other axis unchanged
+
+
+def _param_read(gcs, name: str) -> float:
+    gcs.client.send(mavlink2.MAVLink_param_request_read_message(
+        contract.SYSTEM_ID, contract.COMP_AUTOPILOT, name.encode(), -1))
+    return gcs.wait_message("PARAM_VALUE", lambda m: m.param_id == name, timeout=5).param_value
+
+
+def test_set_parameters_survive_a_killed_companion_and_act_again(sitl):
+    """As ArduPilot keeps its parameters in EEPROM: the store holds them, the restarted
+    companion sets them again (with their effects) and reports them."""
+    gcs = sitl(seed=6)
+    gcs.fly(DEFAULT_MISSION)
+    gcs.wait_message("GLOBAL_POSITION_INT", lambda m: gcs.sim_time_s >= 10.0, timeout=20)
+    for name, value in (("AIRSPEED_CRUISE", 25.0), ("EST_TYPE", 1.0), ("MPC_R_AIL", 2.0)):
+        _param_set(gcs, name, value)
+        gcs.wait_message("PARAM_VALUE", lambda m, n=name: m.param_id == n, timeout=5)
+    gcs.wait_message("GLOBAL_POSITION_INT", lambda m: gcs.sim_time_s >= 15.0, timeout=10)
+    gcs.kill_companion()
+    new_log = gcs.restart_companion()
+    assert _param_read(gcs, "AIRSPEED_CRUISE") == 25.0
+    assert "Restored 3 parameters" in gcs.client.statustexts      # said at start, with the mission
+    assert _param_read(gcs, "EST_TYPE") == 1.0 and _param_read(gcs, "MPC_R_AIL") == 2.0
+    assert _param_read(gcs, "MPC_R_ELEV") == 1.0                       # never set: the default
+    t0 = gcs.sim_time_s
+    gcs.wait_message("GLOBAL_POSITION_INT", lambda m: gcs.sim_time_s >= t0 + 10, timeout=20)
+    gcs.close()
+    estimators = {json.loads(m.data)["estimator"] for m in open_log(new_log).messages(
+        "/estimator/wind")}
+    sources = {json.loads(m.data)["source"] for m in open_log(new_log).messages("/mpc/output")
+               if json.loads(m.data)["controller"] == "mpc_lat"}
+    assert estimators == {"kf"} and sources == {"online"}
+    # the restarted companion's log replays byte for byte: the replay restores the attached
+    # store, parameters and their effects included
+    from companion.replay import replay
+    result = replay(str(new_log))
+    assert result.matches, result.difference and result.difference.describe()
+    assert result.compared > 1_000

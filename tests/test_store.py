@@ -48,6 +48,17 @@ def test_round_trip_keeps_every_field_and_nan_positions(tmp_path):
     assert load(tmp_path / "missing.json") is None
 
 
+def test_parameters_round_trip_and_a_file_without_them_loads(tmp_path):
+    path = tmp_path / FILE_NAME
+    state = replace(_state(), params={"AIRSPEED_CRUISE": 25.0, "EST_TYPE": 1.0})
+    save(path, state)
+    assert load(path).params == {"AIRSPEED_CRUISE": 25.0, "EST_TYPE": 1.0}
+    doc = to_json(state)
+    del doc["params"]                       # written before the parameters were stored
+    path.write_text(json.dumps(doc))
+    assert load(path).params == {}
+
+
 def test_write_is_atomic_and_skips_unchanged_states(tmp_path, monkeypatch):
     store = StateStore(tmp_path / FILE_NAME)
     assert store.write(_state())
@@ -86,6 +97,8 @@ def _doc() -> dict:
     (lambda d: d.update(jumps_left={"2": 1}), "jumps_left.2", "not the index of a DO_JUMP"),
     (lambda d: d.update(home={"lat_deg": 52.0, "lon_deg": 500.0, "alt_amsl_m": 1.0}),
      "home.lon_deg", "expected a number in"),
+    (lambda d: d.update(params=[1, 2]), "params", "expected an object"),
+    (lambda d: d.update(params={"EST_TYPE": "kf"}), "params.EST_TYPE", "expected a number"),
 ])
 def test_a_damaged_store_is_refused_naming_the_file_and_key(tmp_path, change, key, what):
     doc = _doc()
