@@ -114,10 +114,12 @@ def build(args: argparse.Namespace):
         if home is None:
             home = Home(mission.home_lat, mission.home_lon, mission.home_alt)
     wind = make_estimator(args.estimator)
-    controller = make_controller(args.controller, not getattr(args, "no_wind_in_mpc", False))
+    path = None if args.no_log else (Path(args.log) if args.log else
+                                     default_log_path(args.mission))
+    controller = make_controller(args.controller, not getattr(args, "no_wind_in_mpc", False),
+                                 stored_weights(args, path))
     log = None
     if not args.no_log:
-        path = Path(args.log) if args.log else default_log_path(args.mission)
         # defer: run_loop drains it after sending each answer (companion.process)
         log = FlightLog(str(path), metadata=_metadata(args), defer=True)
         if mission_bytes is not None:
@@ -137,13 +139,30 @@ def build(args: argparse.Namespace):
     return core, log
 
 
-def state_dir(args: argparse.Namespace, log) -> Path | None:
+def state_dir(args: argparse.Namespace, log_path) -> Path | None:
     """``--state-dir``, else the log's directory; None with ``--no-state`` or ``--no-log``."""
     if getattr(args, "no_state", False):
         return None
     if getattr(args, "state_dir", None):
         return Path(args.state_dir)
-    return None if log is None else Path(log.path).parent
+    return None if log_path is None else Path(log_path).parent
+
+
+def stored_weights(args: argparse.Namespace, log_path) -> dict[str, float]:
+    """The MPC_* parameters of the vehicle store (``args.stored_params`` when the caller read
+    them: a replay's attached store), which the explicit laws are built for. A store that
+    cannot be read gives none here; :func:`open_store` then refuses it and says why."""
+    from companion.store import StoreError, load, store_path
+
+    params = getattr(args, "stored_params", None)
+    if params is None:
+        directory = state_dir(args, log_path)
+        try:
+            state = None if directory is None else load(store_path(directory))
+        except StoreError:
+            state = None
+        params = {} if state is None else state.params
+    return {k: v for k, v in params.items() if k.startswith("MPC_")}
 
 
 def open_store(args: argparse.Namespace, log):
@@ -152,7 +171,7 @@ def open_store(args: argparse.Namespace, log):
     starts without it (``store.refused`` holds the reason)."""
     from companion.store import StateStore, StoreError, store_path
 
-    directory = state_dir(args, log)
+    directory = state_dir(args, None if log is None else log.path)
     if directory is None:
         return None, None
     store = StateStore(store_path(directory))
@@ -175,14 +194,16 @@ def open_store(args: argparse.Namespace, log):
     return store, state
 
 
-def make_controller(name: str, use_wind: bool = True):
+def make_controller(name: str, use_wind: bool = True, weights: dict[str, float] | None = None):
     """The autopilot by name; ``use_wind`` (MPC only) feeds the wind estimate to the MPC model
-    (``AutopilotConfig.use_wind``, a run-time field: the cached controllers are the same)."""
+    (``AutopilotConfig.use_wind``, a run-time field: the cached controllers are the same);
+    ``weights``: MPC_* multipliers the explicit laws are built for (``Autopilot.load``)."""
     from companion.controllers import MpcController, PidController
     if name != "mpc":
         return PidController()
     from companion.flight.autopilot import Autopilot, AutopilotConfig
-    return MpcController(Autopilot.load(config=AutopilotConfig(use_wind=use_wind)))
+    return MpcController(Autopilot.load(config=AutopilotConfig(use_wind=use_wind),
+                                        weights=weights))
 
 
 def make_estimator(name: str):

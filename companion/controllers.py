@@ -39,7 +39,7 @@ class MpcController:
                 "build_seconds": info.seconds, "built_now": info.built,
                 "config": self.autopilot.config.digest()}
 
-    def retune(self, multipliers: dict[str, float]) -> dict[str, bool]:
+    def retune(self, multipliers: dict[str, float]) -> dict[str, str]:
         """The GCS's ``MPC_*`` weight multipliers (``Autopilot.retune``)."""
         return self.autopilot.retune(multipliers)
 

@@ -496,12 +496,9 @@ class Core:
             return
         weights = {p.name: self.registry.get(p.name) for p in self.registry.params
                    if p.name.startswith("MPC_")}
-        for axis, online in self.controller.retune(weights).items():
-            self.nav.vehicle.statustext(
-                M.MAV_SEVERITY_INFO, f"MPC {axis}: " + ("online (new weights)" if online
-                                                         else "explicit law again"))
-            self._event("mpc_weights", axis=axis, online=online, parameter=name,
-                        weights=weights)
+        for axis, law in self.controller.retune(weights).items():
+            self.nav.vehicle.statustext(M.MAV_SEVERITY_INFO, f"MPC {axis}: {law}")
+            self._event("mpc_weights", axis=axis, law=law, parameter=name, weights=weights)
 
     def _event(self, event: str, **fields: Any) -> None:
         """A ``/companion/event`` record (docs/topics.md)."""

@@ -104,21 +104,18 @@ def run_metadata(reader) -> dict[str, str]:
 
 def parse_sets(items: list[str]) -> dict[str, float]:
     """``["NAME=VALUE", ...]`` -> {NAME: value}; ReplayError naming a bad item."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            if not sep or not name:
-                raise ValueError
-            out[name.strip().upper()] = float(value)
-        except ValueError:
-            raise ReplayError(f"--set {item!r}: expected PARAM=VALUE with a number") from None
-    return out
+    from companion.link.params import parse_assignments
+    try:
+        return parse_assignments(items)
+    except ValueError as exc:
+        raise ReplayError(str(exc)) from None
 
 
-def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float], log: Any):
-    """A core configured as the logged run (``companion.cli.build``), ``estimator`` and ``sets``
-    applied, writing to ``log``."""
+def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float], log: Any,
+               stored_params: dict[str, float] | None = None):
+    """A core configured as the logged run (``companion.cli.build``; its explicit laws built
+    for the ``stored_params`` of the attached store, as the logged companion built them),
+    ``estimator`` and ``sets`` applied, writing to ``log``."""
     from companion.cli import build
 
     for key in ("controller", "estimator", "home", "hold_until_start"):
@@ -128,7 +125,8 @@ def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float
                               estimator=estimator or run["estimator"],
                               controller=run["controller"], no_log=True, log=None, meta=[],
                               hold_until_start=run["hold_until_start"] == "True",
-                              home_item=run.get("home_item") == "True")
+                              home_item=run.get("home_item") == "True",
+                              stored_params=stored_params or {})
     core, _ = build(args)
     for name, value in sets.items():
         if name not in core.registry:
@@ -141,18 +139,26 @@ def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float
     return core
 
 
-def restore_attached_state(reader, core) -> None:
-    """A companion that started from a stored vehicle state (``companion.store``) attached the
-    file to its log: the replay starts from the same state, as the determinism rule asks."""
+def attached_state(reader):
+    """The stored vehicle state (``companion.store``) a companion attached to its log when it
+    started from one, else None."""
     from companion.store import FILE_NAME, StoreError, parse
 
     for att in reader.attachments():
         if att.name == FILE_NAME:
             try:
-                core.restore(parse(att.data, f"{reader.path}:{FILE_NAME}"), "log attachment")
+                return parse(att.data, f"{reader.path}:{FILE_NAME}")
             except StoreError as exc:
                 raise ReplayError(str(exc)) from None
-            return
+    return None
+
+
+def restore_attached_state(reader, core, state=None) -> None:
+    """A companion that started from a stored vehicle state attached the file to its log: the
+    replay starts from the same state, as the determinism rule asks."""
+    state = state if state is not None else attached_state(reader)
+    if state is not None:
+        core.restore(state, "log attachment")
 
 
 def controller_note(reader, core) -> str | None:
@@ -359,8 +365,10 @@ def replay(path: str, out_path: str | None = None, *, estimator: str | None = No
         log = FlightLog(out_path, metadata=_out_metadata(reader, run, changes))
         _copy_extras(reader, log)
     try:
-        core = build_core(run, changes.get("estimator"), sets, log)
-        restore_attached_state(reader, core)
+        state = attached_state(reader)
+        core = build_core(run, changes.get("estimator"), sets, log,
+                          None if state is None else state.params)
+        restore_attached_state(reader, core, state)
         note = controller_note(reader, core)
         inbound, replayed = feed(core, reader)
     finally:

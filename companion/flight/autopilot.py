@@ -186,6 +186,11 @@ def scaled_weights(cfg: "AutopilotConfig", multipliers: dict[str, float]) -> "Au
     return replace(cfg, **{k: tuple(v) for k, v in fields.items()})
 
 
+#: what solves an axis after :meth:`Autopilot.retune`
+BUILT = "explicit law again"
+ONLINE = "online (new weights)"
+
+
 # ----------------------------------------------------------------------------------------------
 # Building the two MPCs from the linear model
 # ----------------------------------------------------------------------------------------------
@@ -394,6 +399,43 @@ class BuildInfo:
 # The autopilot
 # ----------------------------------------------------------------------------------------------
 
+def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
+    """(lon Axis, lat Axis, BuildInfo) for ``cfg`` from the cache folder keyed by its inputs,
+    solving (and saving) them when the cache misses or ``force``."""
+    from companion.theory.mpqp import MpqpError, Solution, solve
+    mpcs = {"lon": longitudinal_mpc(model, cfg), "lat": lateral_mpc(model, cfg)}
+    problems = {k: m.to_mpqp() for k, m in mpcs.items()}
+    key = cache_key(model, cfg, problems.values())
+    folder = Path(cache or cache_dir()) / f"autopilot-{key[:20]}"
+    sols, built = {}, False
+    if not force:
+        try:
+            sols = {k: Solution.load(folder / f"{k}.npz") for k in mpcs}
+            if any(sols[k].problem_hash != problems[k].digest() for k in mpcs):
+                sols = {}
+        except (MpqpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            sols = {}                    # missing or damaged: build again
+    if not sols:
+        print(f"mpflight: building the explicit MPC controllers into {folder} "
+              f"(cache {'rebuild forced' if force else 'miss'})", file=log, flush=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        for k, problem in problems.items():
+            sols[k] = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
+            sols[k].save(folder / f"{k}.npz")
+            print(f"mpflight:   {k}: {len(sols[k].regions)} regions in {sols[k].seconds:.1f} s",
+                  file=log, flush=True)
+        (folder / "meta.json").write_text(json.dumps(
+            {"key": key, "model_digest": model.digest(), "config": asdict(cfg)}, indent=1) + "\n")
+        built = True
+    info = BuildInfo(key, folder, built, {k: len(s.regions) for k, s in sols.items()},
+                     {k: s.seconds for k, s in sols.items()},
+                     {k: s.coverage for k, s in sols.items()})
+    trim = model.trim
+    lon = Axis("lon", mpcs["lon"], sols["lon"], np.array([trim[n] for n in LON_INPUTS]))
+    lat = Axis("lat", mpcs["lat"], sols["lat"], np.array([trim[n] for n in LAT_INPUTS]))
+    return lon, lat, info
+
+
 class Autopilot:
     """See the module docstring. Construct with :meth:`load` (or :meth:`build`)."""
 
@@ -404,63 +446,53 @@ class Autopilot:
         self._xi = np.zeros(3)            # xi_u, xi_h, xi_phi
         self._xi_hi = np.array([cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4]])
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
+        #: the config the MPC_* multipliers scale (the build's ``cfg`` is it scaled at load)
+        self.base = cfg
+        #: what solves each axis now, with its weights
+        self._tuned = {"lon": (BUILT, (cfg.lon_Q, cfg.lon_R)), "lat": (BUILT, (cfg.lat_Q, cfg.lat_R))}
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
     def load(cls, model_path: str | Path | None = None, config: AutopilotConfig | None = None,
-             cache: str | Path | None = None, force: bool = False, log=None) -> "Autopilot":
+             cache: str | Path | None = None, force: bool = False, log=None,
+             weights: dict[str, float] | None = None) -> "Autopilot":
         """Load the controllers from the cache, building them (and saying so on ``log``) when
-        the cache misses or ``force``. ``model_path`` defaults to the shipped linear model."""
+        the cache misses or ``force``. ``model_path`` defaults to the shipped linear model.
+        ``weights``: ``MPC_*`` multipliers on ``config``'s weights (:func:`scaled_weights`;
+        a restarted vehicle's stored parameters), built into its explicit laws."""
         from contract.linear_model import LinearModel
-        from companion.theory.mpqp import MpqpError, Solution, solve
-        cfg = config or AutopilotConfig()
-        log = log or sys.stderr
+        base = config or AutopilotConfig()
+        cfg = scaled_weights(base, weights or {})
         model = LinearModel.load(model_path or DEFAULT_MODEL)
-        mpcs = {"lon": longitudinal_mpc(model, cfg), "lat": lateral_mpc(model, cfg)}
-        problems = {k: m.to_mpqp() for k, m in mpcs.items()}
-        key = cache_key(model, cfg, problems.values())
-        folder = Path(cache or cache_dir()) / f"autopilot-{key[:20]}"
-        sols, built = {}, False
-        if not force:
-            try:
-                sols = {k: Solution.load(folder / f"{k}.npz") for k in mpcs}
-                if any(sols[k].problem_hash != problems[k].digest() for k in mpcs):
-                    sols = {}
-            except (MpqpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-                sols = {}                    # missing or damaged: build again
-        if not sols:
-            print(f"mpflight: building the explicit MPC controllers into {folder} "
-                  f"(cache {'rebuild forced' if force else 'miss'})", file=log, flush=True)
-            folder.mkdir(parents=True, exist_ok=True)
-            for k, problem in problems.items():
-                sols[k] = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
-                sols[k].save(folder / f"{k}.npz")
-                print(f"mpflight:   {k}: {len(sols[k].regions)} regions in {sols[k].seconds:.1f} s",
-                      file=log, flush=True)
-            (folder / "meta.json").write_text(json.dumps(
-                {"key": key, "model_digest": model.digest(), "config": asdict(cfg)}, indent=1) + "\n")
-            built = True
-        info = BuildInfo(key, folder, built, {k: len(s.regions) for k, s in sols.items()},
-                         {k: s.seconds for k, s in sols.items()},
-                         {k: s.coverage for k, s in sols.items()})
-        trim = model.trim
-        lon = Axis("lon", mpcs["lon"], sols["lon"], np.array([trim[n] for n in LON_INPUTS]))
-        lat = Axis("lat", mpcs["lat"], sols["lat"], np.array([trim[n] for n in LAT_INPUTS]))
-        return cls(model, cfg, lon, lat, info)
+        lon, lat, info = _axes(model, cfg, cache, force, log or sys.stderr)
+        ap = cls(model, cfg, lon, lat, info)
+        ap.base = base
+        return ap
 
-    def retune(self, multipliers: dict[str, float]) -> dict[str, bool]:
-        """Scale the weights by the GCS's ``MPC_*`` multipliers (:data:`WEIGHT_PARAMS`; all 1:
-        the weights the explicit laws were built for). An axis whose weights then differ is
-        solved online (its twin, piqp) with them every step, since an explicit law holds for
-        its own weights only; back at the built weights it uses its explicit law again.
-        Returns {axis name: solved online} for the axes that changed."""
-        cfg = scaled_weights(self.config, multipliers)
+    def retune(self, multipliers: dict[str, float]) -> dict[str, str]:
+        """Scale :attr:`base`'s weights by the GCS's ``MPC_*`` multipliers (:data:`WEIGHT_PARAMS`).
+        An explicit law holds for the weights it was built for only, so an axis whose weights
+        then differ from the build's is solved online (its twin, piqp) with them every step;
+        back at the build's weights it takes its explicit law again. (A restarted vehicle
+        builds its explicit laws for its stored multipliers: :meth:`load` ``weights``; ``mpflight
+        build --set`` builds them ahead.) Returns {axis: :data:`BUILT` | :data:`ONLINE`} for the
+        axes whose law or weights changed."""
+        cfg = scaled_weights(self.base, multipliers)
         changed = {}
-        for axis, build, keys in ((self.lon, longitudinal_mpc, ("lon_Q", "lon_R")),
-                                  (self.lat, lateral_mpc, ("lat_Q", "lat_R"))):
-            same = all(getattr(cfg, k) == getattr(self.config, k) for k in keys)
-            if axis.retune(None if same else build(self.model, cfg)):
-                changed[axis.name] = not same
+        for name, build, keys in (("lon", longitudinal_mpc, ("lon_Q", "lon_R")),
+                                  ("lat", lateral_mpc, ("lat_Q", "lat_R"))):
+            weights = tuple(getattr(cfg, k) for k in keys)
+            axis = getattr(self, name)
+            if weights == tuple(getattr(self.config, k) for k in keys):
+                axis.retune(None)
+                how = BUILT
+            else:
+                if self._tuned[name] != (ONLINE, weights):
+                    axis.retune(build(self.model, cfg))
+                how = ONLINE
+            if self._tuned[name] != (how, weights):
+                changed[name] = how
+            self._tuned[name] = (how, weights)
         return changed
 
     def reset(self) -> None:

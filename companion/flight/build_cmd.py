@@ -1,5 +1,8 @@
-"""``mpflight build [--model FILE] [--force] [--cache DIR]``: build the explicit MPC autopilot
-offline and cache it (companion.flight.autopilot); a cache hit only loads it."""
+"""``mpflight build [--model FILE] [--force] [--cache DIR] [--set MPC_NAME=MULTIPLIER ...]``: build
+the explicit MPC autopilot offline and cache it (companion.flight.autopilot); a cache hit only
+loads it. ``--set`` builds it for other weights: the GCS parameters ``MPC_*`` as multipliers
+(``WEIGHT_PARAMS``), so a vehicle whose GCS sets them flies that build's explicit law rather than
+the online twin (``Autopilot.retune``)."""
 from __future__ import annotations
 
 import argparse
@@ -11,24 +14,52 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="rebuild even when the cache holds it")
     parser.add_argument("--cache", default=None,
                         help="cache folder (default $MPFLIGHT_CACHE or ~/.cache/mpflight)")
+    parser.add_argument("--set", action="append", default=[], metavar="MPC_NAME=MULTIPLIER",
+                        help="build for weights times these MPC_* parameter values (repeatable), "
+                             "e.g. --set MPC_Q_ALT=2")
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
 
     from contract.linear_model import LinearModelError
-    from companion.flight.autopilot import Autopilot
+    from companion.flight.autopilot import Autopilot, AutopilotConfig, scaled_weights
     from companion.theory.mpqp import MpqpError
     try:
-        ap = Autopilot.load(model_path=args.model, cache=args.cache, force=args.force)
+        multipliers = _multipliers(args.set)
+    except ValueError as exc:
+        print(f"mpflight build: {exc}", file=sys.stderr)
+        return 2
+    config = scaled_weights(AutopilotConfig(), multipliers)
+    try:
+        ap = Autopilot.load(model_path=args.model, config=config, cache=args.cache,
+                            force=args.force)
     except (LinearModelError, MpqpError) as exc:
         print(f"mpflight build: {exc}", file=sys.stderr)
         return 2
     info = ap.info
     print(f"{'built' if info.built else 'cached'}: {info.folder}")
     print(f"key {info.key}")
+    if multipliers:
+        print("weights x " + " ".join(f"{k}={v:g}" for k, v in multipliers.items()))
     print("controller  regions  build_s  coverage")
     for name in ("lon", "lat"):
         print(f"{name:<10}  {info.regions[name]:>7}  {info.seconds[name]:>7.2f}  "
               f"{info.coverage[name]:>8.3f}")
     return 0
+
+
+def _multipliers(items: list[str]) -> dict[str, float]:
+    """``NAME=VALUE`` items as {MPC_* name: multiplier}, each in its parameter's range
+    (docs/gcs.md); ValueError naming a bad item."""
+    from companion.flight.autopilot import WEIGHT_PARAMS
+    from companion.link.params import Registry, parse_assignments
+    out, registry = parse_assignments(items), Registry()
+    for name, value in out.items():
+        if name not in WEIGHT_PARAMS:
+            raise ValueError(f"--set {name}: not a weight parameter (one of "
+                             + ", ".join(WEIGHT_PARAMS) + ")")
+        error = registry.set(name, value)
+        if error:
+            raise ValueError(f"--set {name}={value:g}: {error}")
+    return out

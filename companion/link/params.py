@@ -106,6 +106,21 @@ def default_params() -> list[Param]:
 ChangeCallback = Callable[[str, float], None]
 
 
+def parse_assignments(items: list[str]) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` (command-line ``--set``) -> {NAME: value}; ValueError naming a
+    bad item. The names are not checked here (the caller knows which it takes)."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name:
+                raise ValueError
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: expected PARAM=VALUE with a number") from None
+    return out
+
+
 #: the wind estimators by EST_TYPE value (``companion.core.Core`` switches them)
 EST_TYPES = ("mhe", "kf")
 
