@@ -336,15 +336,34 @@ def _full_loop(duration: float, quick: bool) -> str:
             + table(["part", "CPU ms per simulated s", "share"], rows) + "\n" + _fly(quick))
 
 
+def _fresh_lockstep(duration: float, controls, spin_s: float | None = None) -> list:
+    """``benchmarks.bridge_lockstep.lockstep`` with its client in a fresh process, as a user's
+    would be: in this big process (every section's data loaded) the same client measured 72x
+    against 115x alone."""
+    import json
+    import subprocess
+    import sys
+    spin = "" if spin_s is None else f", {spin_s!r}"
+    code = ("import json; from benchmarks.bridge_lockstep import lockstep; "
+            f"print(json.dumps(lockstep({duration!r}, {[float(c) for c in controls]!r}{spin})))")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          timeout=600)
+    if done.returncode != 0:
+        raise RuntimeError(f"lockstep benchmark child failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def section_sitl(quick: bool, seed: int) -> str:
-    from benchmarks.bridge_lockstep import RATE, free_running, lockstep
+    from benchmarks.bridge_lockstep import RATE, free_running
     from sim_bridge.scenario import Scenario
     from sim_bridge.trim import trim
     duration = 5.0 if quick else 60.0
     free = free_running(round(duration * RATE))
     controls = trim(lat_deg=Scenario().start.lat_deg).controls
-    wall_fps, cpu_fps, answers, bridge_us, client_us = lockstep(duration, controls)
-    asleep_fps, asleep_cpu_fps, *_ = lockstep(duration, controls, 0.0)
+    wall_fps, cpu_fps, answers, bridge_us, client_us = _fresh_lockstep(duration, controls)
+    asleep_fps, asleep_cpu_fps, *_ = _fresh_lockstep(duration, controls, 0.0)
     rows = [[name, f"{w:.0f}", f"{w / RATE:.1f}", f"{c / RATE:.1f}"] for name, w, c in free]
     rows.append(["lockstep, trivial client (2 processes, UDP)", f"{wall_fps:.0f}",
                  f"{wall_fps / RATE:.1f}", f"{cpu_fps / RATE:.1f}"])
