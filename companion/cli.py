@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from contract.mavlink import DEFAULT_COMPANION_PORT, DEFAULT_GCS_PORT, LOOPBACK, parse_address
-from contract.wait import DEFAULT_SPIN_S
+from contract.wait import DEFAULT_SPIN_S, MAX_SPIN_S
 
 CONTROLLERS = ("mpc", "pid")
 ESTIMATORS = ("mhe", "kf", "none")
@@ -116,8 +116,14 @@ def build(args: argparse.Namespace):
     wind = make_estimator(args.estimator)
     path = None if args.no_log else (Path(args.log) if args.log else
                                      default_log_path(args.mission))
+    store, state = open_store(args, path)
+    # the explicit laws are built for the stored MPC_* weights (a replay passes those of the
+    # store its log started from)
+    params = getattr(args, "stored_params", None)
+    if params is None:
+        params = {} if state is None else state.params
     controller = make_controller(args.controller, not getattr(args, "no_wind_in_mpc", False),
-                                 stored_weights(args, path))
+                                 {k: v for k, v in params.items() if k.startswith("MPC_")})
     log = None
     if not args.no_log:
         # defer: run_loop drains it after sending each answer (companion.process)
@@ -127,7 +133,8 @@ def build(args: argparse.Namespace):
             log.attach(Path(args.mission).name, mission_bytes, media)
         log.metadata("controllers", {**controller.metadata(),
                                      "wind_estimator": wind.name if wind else "none"})
-    store, state = open_store(args, log)
+        if state is not None:
+            log.attach(store.path.name, store.path.read_bytes(), "application/json")
     core = Core(controller, CoreConfig(home=home, hold_until_start=args.hold_until_start,
                                        signing_key=key,
                                        home_item=getattr(args, "home_item", False)),
@@ -148,30 +155,14 @@ def state_dir(args: argparse.Namespace, log_path) -> Path | None:
     return None if log_path is None else Path(log_path).parent
 
 
-def stored_weights(args: argparse.Namespace, log_path) -> dict[str, float]:
-    """The MPC_* parameters of the vehicle store (``args.stored_params`` when the caller read
-    them: a replay's attached store), which the explicit laws are built for. A store that
-    cannot be read gives none here; :func:`open_store` then refuses it and says why."""
-    from companion.store import StoreError, load, store_path
-
-    params = getattr(args, "stored_params", None)
-    if params is None:
-        directory = state_dir(args, log_path)
-        try:
-            state = None if directory is None else load(store_path(directory))
-        except StoreError:
-            state = None
-        params = {} if state is None else state.params
-    return {k: v for k, v in params.items() if k.startswith("MPC_")}
-
-
-def open_store(args: argparse.Namespace, log):
-    """(store, loaded state or None). A damaged or foreign store file is refused with a
-    message naming the file and the key, set aside as ``<name>.refused``, and the companion
-    starts without it (``store.refused`` holds the reason)."""
+def open_store(args: argparse.Namespace, log_path):
+    """(store, loaded state or None), the store beside ``log_path`` unless ``--state-dir``. A
+    damaged or foreign store file is refused with a message naming the file and the key, set
+    aside as ``<name>.refused``, and the companion starts without it (``store.refused`` holds
+    the reason)."""
     from companion.store import StateStore, StoreError, store_path
 
-    directory = state_dir(args, None if log is None else log.path)
+    directory = state_dir(args, log_path)
     if directory is None:
         return None, None
     store = StateStore(store_path(directory))
@@ -189,8 +180,6 @@ def open_store(args: argparse.Namespace, log):
               + ("resuming the flight (armed, AUTO)" if state.resumes_flight() else
                  "mission kept, disarmed" if state.clean_exit else
                  f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}"), file=sys.stderr)
-        if log is not None:
-            log.attach(store.path.name, store.path.read_bytes(), "application/json")
     return store, state
 
 
@@ -238,8 +227,8 @@ def run(args: argparse.Namespace) -> int:
         if not args.bridge_timeout > 0:
             raise ValueError(f"--bridge-timeout must be a positive number of seconds, got "
                              f"{args.bridge_timeout}")
-        if not 0.0 <= args.lockstep_spin <= 0.1:
-            raise ValueError(f"--lockstep-spin must be between 0 and 0.1 s, got "
+        if not 0.0 <= args.lockstep_spin <= MAX_SPIN_S:
+            raise ValueError(f"--lockstep-spin must be between 0 and {MAX_SPIN_S:g} s, got "
                              f"{args.lockstep_spin}")
         core, log = build(args)
     except (MissionFileError, ValueError, OSError) as exc:

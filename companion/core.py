@@ -351,8 +351,7 @@ class Core:
                                                                      h.alt_amsl_m),
                             max(v.mission_seq, 0) if nav.items else 0, nav.jump_counters(),
                             v.armed, v.mode.name, nav.completed, clean_exit, self.now_us,
-                            {p.name: self.registry.get(p.name) for p in self.registry.params
-                             if self.registry.get(p.name) != p.default})
+                            self.registry.non_defaults())
 
     def _save_state(self, clean_exit: bool = False) -> None:
         if self.store is None or self._restoring:

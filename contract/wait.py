@@ -21,11 +21,13 @@ import os
 import select
 import time
 
-__all__ = ["DEFAULT_SPIN_S", "wait_readable"]
+__all__ = ["DEFAULT_SPIN_S", "MAX_SPIN_S", "wait_readable"]
 
 #: How long a lockstep waiter spins before sleeping, s. Longer than the bridge's frame work and
 #: the companion's usual answer (tens to a few hundred us), short against a frame (8.3 ms at 120 Hz).
 DEFAULT_SPIN_S = 500e-6
+#: The longest spin either side accepts, s (beyond it a waiter would just burn a core).
+MAX_SPIN_S = 0.1
 
 
 def wait_readable(poller: select.poll, timeout_s: float, spin_s: float = 0.0

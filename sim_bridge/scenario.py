@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from contract.wait import DEFAULT_SPIN_S
+from contract.wait import DEFAULT_SPIN_S, MAX_SPIN_S
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "parse_scenario", "key_table"]
 
@@ -209,7 +209,7 @@ class Lockstep:
                                     doc="wall-clock wait for the companion's first answer, s")
     speedup: float = _num(1.0, 0.0, 1000.0, lo_open=True,
                           doc="realtime speed-up (fractional allowed); also paces a lost link")
-    spin_s: float = _num(DEFAULT_SPIN_S, 0.0, 0.1,
+    spin_s: float = _num(DEFAULT_SPIN_S, 0.0, MAX_SPIN_S,
                          doc="wall-clock part of each lockstep wait spent polling before sleeping, s")
 
 

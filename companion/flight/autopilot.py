@@ -58,6 +58,7 @@ import time
 import zipfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -316,17 +317,22 @@ class Axis:
         #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
         #: from the last region, the table scan when it finds none (faster here than the tree)
         self.evaluate = solution.hinted("table")
-        #: (mpc, its online twin) when retuned to weights the explicit law was not built for
-        self.retuned = None
+        #: (mpc, its online twin, their weights) when retuned to weights the explicit law was
+        #: not built for
+        self.retuned: tuple | None = None
 
-    def retune(self, mpc) -> bool:
-        """From now on solve every step online with ``mpc`` (the same MPC with other weights:
-        the explicit law holds only for the weights it was built for); None: the explicit law
-        again. True if that changed what solves this axis."""
+    def retune(self, weights: tuple | None, build: Callable[[], Any] | None = None) -> bool:
+        """Solve every step online with the MPC ``build()`` makes for ``weights`` (other
+        weights than the explicit law's, which holds only for its own); None: the explicit law
+        again. True if that changed this axis's law or weights (``build`` is called then only)."""
         from companion.theory.mpc import OnlineMPC
-        if mpc is None and self.retuned is None:
+        if weights == (None if self.retuned is None else self.retuned[2]):
             return False
-        self.retuned = None if mpc is None else (mpc, OnlineMPC(mpc))
+        if weights is None:
+            self.retuned = None
+        else:
+            mpc = build()
+            self.retuned = (mpc, OnlineMPC(mpc), weights)
         self._hint = -1
         return True
 
@@ -341,7 +347,7 @@ class Axis:
         finite = math.isfinite(theta.dot(self._zero_theta))
         mpc = self.mpc
         if self.retuned is not None:               # other weights: online, every step
-            mpc, twin = self.retuned
+            mpc, twin, _ = self.retuned
             z, region = (twin.solve(theta) if finite else None), -1
         else:
             z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
@@ -448,8 +454,6 @@ class Autopilot:
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
         #: the config the MPC_* multipliers scale (the build's ``cfg`` is it scaled at load)
         self.base = cfg
-        #: what solves each axis now, with its weights
-        self._tuned = {"lon": (BUILT, (cfg.lon_Q, cfg.lon_R)), "lat": (BUILT, (cfg.lat_Q, cfg.lat_R))}
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
@@ -482,17 +486,10 @@ class Autopilot:
         for name, build, keys in (("lon", longitudinal_mpc, ("lon_Q", "lon_R")),
                                   ("lat", lateral_mpc, ("lat_Q", "lat_R"))):
             weights = tuple(getattr(cfg, k) for k in keys)
-            axis = getattr(self, name)
             if weights == tuple(getattr(self.config, k) for k in keys):
-                axis.retune(None)
-                how = BUILT
-            else:
-                if self._tuned[name] != (ONLINE, weights):
-                    axis.retune(build(self.model, cfg))
-                how = ONLINE
-            if self._tuned[name] != (how, weights):
-                changed[name] = how
-            self._tuned[name] = (how, weights)
+                weights = None                        # the build's own: its explicit law
+            if getattr(self, name).retune(weights, lambda b=build: b(self.model, cfg)):
+                changed[name] = BUILT if weights is None else ONLINE
         return changed
 
     def reset(self) -> None:

@@ -23,17 +23,16 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from contract.linear_model import LinearModelError
-    from companion.flight.autopilot import Autopilot, AutopilotConfig, scaled_weights
+    from companion.flight.autopilot import Autopilot
     from companion.theory.mpqp import MpqpError
     try:
         multipliers = _multipliers(args.set)
     except ValueError as exc:
         print(f"mpflight build: {exc}", file=sys.stderr)
         return 2
-    config = scaled_weights(AutopilotConfig(), multipliers)
     try:
-        ap = Autopilot.load(model_path=args.model, config=config, cache=args.cache,
-                            force=args.force)
+        ap = Autopilot.load(model_path=args.model, cache=args.cache, force=args.force,
+                            weights=multipliers)
     except (LinearModelError, MpqpError) as exc:
         print(f"mpflight build: {exc}", file=sys.stderr)
         return 2

@@ -152,6 +152,12 @@ class Registry:
         """The value in SI units (radians for ``*_DEG``)."""
         return self.values[name] * self.params[self._index[name]].to_si
 
+    def non_defaults(self) -> dict[str, float]:
+        """{name: value} of the parameters set away from their defaults (what a vehicle
+        store keeps)."""
+        return {p.name: self.values[p.name] for p in self.params
+                if self.values[p.name] != p.default}
+
     def on_change(self, callback: ChangeCallback) -> None:
         """Call ``callback(name, value)`` (registry units) after every accepted change."""
         self._callbacks.append(callback)
