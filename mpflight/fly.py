@@ -32,11 +32,19 @@ TURBULENCE = ("none", "light", "moderate", "severe")
 
 def add_common(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``fly`` and ``sitl``."""
-    parser.add_argument("--wind", default="0@270", metavar="SPEED@FROM_DEG",
-                        help="steady wind, m/s @ degrees true it blows FROM (default calm)")
-    parser.add_argument("--turbulence", choices=TURBULENCE, default="none",
-                        help="Dryden turbulence severity (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=1, help="random seed of the bridge's sensors and turbulence")
+    parser.add_argument("--scenario", default=None, metavar="FILE",
+                        help="bridge scenario TOML (wind, gusts, turbulence, sensor noise, rates: "
+                             "docs/bridge.md; e.g. missions/windy.toml); the start is always "
+                             "over the mission, and --wind, --turbulence, --seed replace the "
+                             "file's values")
+    parser.add_argument("--wind", default=None, metavar="SPEED@FROM_DEG",
+                        help="steady wind, m/s @ degrees true it blows FROM (default: the "
+                             "scenario's; calm)")
+    parser.add_argument("--turbulence", choices=TURBULENCE, default=None,
+                        help="Dryden turbulence severity (default: the scenario's; none)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="random seed of the bridge's sensors and turbulence (default: the "
+                             "scenario's; 1)")
     parser.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
     parser.add_argument("--speedup", type=float, default=1.0, metavar="X",
                         help="realtime speed-up factor (default 1)")
@@ -67,55 +75,65 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare(args: argparse.Namespace, mission_path: Path):
-    """Validate the inputs; returns (mission, wind_speed, wind_from_deg, log_path, scenario text).
-    Raises ValueError (MissionFileError included) naming what is wrong."""
+    """Validate the inputs; returns (mission, scenario, log_path, scenario text): the scenario
+    the bridge will fly (``mpflight.pair.flight_scenario``: ``args.scenario``'s file, if any,
+    with the command line's start, wind, turbulence and seed). Raises ValueError
+    (MissionFileError and ScenarioError included) naming what is wrong."""
     from companion.cli import default_log_path
     from companion.flight.mission_files import load_mission
     from contract.wind import parse_wind
-    from mpflight.pair import scenario_toml, start_state
+    from mpflight.pair import flight_scenario, start_state
 
     mission = load_mission(mission_path)
-    north, east, _ = parse_wind(args.wind)
-    speed = math.hypot(north, east)
-    from_deg = math.degrees(math.atan2(-east, -north)) % 360.0 if speed > 0 else 270.0
+    wind = None
+    if getattr(args, "wind", None) is not None:
+        north, east, _ = parse_wind(args.wind)
+        speed = math.hypot(north, east)
+        wind = (speed, math.degrees(math.atan2(-east, -north)) % 360.0 if speed > 0 else 270.0)
     if not (math.isfinite(args.speedup) and args.speedup > 0):
         raise ValueError(f"--speedup must be a positive number, got {args.speedup}")
     log_path = Path(args.log) if args.log else default_log_path(str(mission_path))
     cruise = mission.cruise_speed or 23.0
-    start = start_state(mission, cruise)
-    scenario = scenario_toml(start, args.seed, speed, from_deg, args.turbulence, args.realtime,
-                             args.speedup)
-    return mission, speed, from_deg, log_path, scenario
+    base = getattr(args, "scenario", None)
+    text, scenario = flight_scenario(start_state(mission, cruise),
+                                     base=Path(base) if base else None, seed=args.seed,
+                                     wind=wind, turbulence=args.turbulence,
+                                     realtime=args.realtime, speedup=args.speedup)
+    return mission, scenario, log_path, text
 
 
 def setup(args: argparse.Namespace, prog: str):
-    """(mission path, mission, log path, scenario path) with the scenario written, or an exit
-    code (2) after printing what is wrong."""
+    """(mission path, mission, log path, scenario path, scenario) with the scenario written, or
+    an exit code (2) after printing what is wrong."""
     from companion.flight.mission_files import MissionFileError
 
     mission_path = Path(args.mission) if args.mission else DEFAULT_MISSION
     try:
-        mission, _, _, log_path, scenario = prepare(args, mission_path)
+        mission, flown, log_path, scenario = prepare(args, mission_path)
     except (MissionFileError, ValueError, OSError) as exc:
         print(f"mpflight {prog}: {exc}", file=sys.stderr)
         return 2
     log_path.parent.mkdir(parents=True, exist_ok=True)
     scenario_path = log_path.with_suffix(".scenario.toml")
     scenario_path.write_text(scenario)
-    return mission_path, mission, log_path, scenario_path
+    return mission_path, mission, log_path, scenario_path, flown
 
 
-def companion_args(args: argparse.Namespace, mission_path: Path, mission, log_path: Path,
+def companion_args(args: argparse.Namespace, flown, mission_path: Path, mission, log_path: Path,
                    gcs_target: str, hold: bool) -> list[str]:
+    """The companion's command line; ``flown``: the bridge's ``Scenario`` (its seed, wind and
+    turbulence go into the log's run metadata)."""
     home = f"{mission.home_lat!r},{mission.home_lon!r},{mission.home_alt!r}"
+    wind = f"{flown.wind.speed_mps:g}@{flown.wind.from_deg:g}"
     # each run its own vehicle state next to its log (runs sharing a log directory must not
     # start from each other's missions; a restarted companion is given the same options)
     out = ["--gcs-port", "127.0.0.1:0", "--gcs-target", gcs_target, "--home", home,
            "--mission", str(mission_path), "--log", str(log_path),
            "--state-dir", str(log_path.with_suffix(".state")), "--estimator", args.estimator,
            "--controller", args.controller,
-           "--meta", f"seed={args.seed}", "--meta", f"wind={args.wind}",
-           "--meta", f"turbulence={args.turbulence}", "--meta", f"realtime={args.realtime}",
+           "--meta", f"seed={flown.seed}", "--meta", f"wind={wind}",
+           "--meta", f"turbulence={flown.wind.turbulence.severity}",
+           "--meta", f"realtime={args.realtime}",
            "--meta", f"speedup={args.speedup}"]
     if getattr(args, "signing_key", None):
         out += ["--signing-key", str(args.signing_key)]
@@ -191,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     ready = setup(args, "fly")
     if isinstance(ready, int):
         return ready
-    mission_path, mission, log_path, scenario_path = ready
+    mission_path, mission, log_path, scenario_path, flown = ready
     from companion.link.signing import SigningKeyError, load_key
 
     try:
@@ -205,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     client = GcsClient(signing_key=key)
     # through a proxy, telemetry must go only to the proxy (which forwards it to the client)
     gcs_target = "none" if faults else f"127.0.0.1:{client.address[1]}"
-    pair = Pair(companion_args(args, mission_path, mission, log_path, gcs_target,
+    pair = Pair(companion_args(args, flown, mission_path, mission, log_path, gcs_target,
                                hold=not args.realtime), scenario_path)
     route_through(pair, faults)
     wall0 = time.perf_counter()

@@ -340,8 +340,9 @@ def _key(signing_key: bytes | str | Path | None) -> bytes | None:
 
 
 @contextlib.contextmanager
-def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed: int = 1,
-               turbulence: str = "none", mission: str | Path | Sequence | None = None,
+def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
+               seed: int | None = None, turbulence: str | None = None,
+               scenario_file: str | Path | None = None, mission: str | Path | Sequence | None = None,
                log: str | Path | None = None, estimator: str = "mhe",
                controller: str = "mpc", signing_key: str | Path | None = None,
                realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
@@ -352,8 +353,10 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     ``scenario``: the mission file whose home and first waypoint set the start (over home, at the
     first waypoint's altitude, heading for it, at its cruise speed: ``mpflight sitl --mission``);
     default the shipped default mission. The aircraft loiters there until a mission is started.
-    ``wind``: ``SPEED@FROM_DEG`` (m/s, degrees true it blows from). ``seed``: the bridge's
-    sensor and turbulence seed. ``mission``: uploaded before yielding when given (a file, its
+    ``scenario_file``: a bridge scenario TOML (wind, gusts, turbulence, sensor noise, rates;
+    ``mpflight fly --scenario``). ``wind``: ``SPEED@FROM_DEG`` (m/s, degrees true it blows
+    from), ``seed`` (the bridge's sensor and turbulence seed), ``turbulence``: in place of the
+    scenario file's (None: the file's; without a file calm, seed 1, none). ``mission``: uploaded before yielding when given (a file, its
     home set first, or items). ``log``: the MCAP log path (default ``logs/<time>-<mission>``).
     ``estimator`` (mhe, kf, none) and ``controller`` (mpc, pid): the companion's.
     ``signing_key``: a key file (raw 32 bytes or hex, docs/robustness.md): the companion
@@ -370,12 +373,14 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     from mpflight.pair import Pair
 
     scenario_path = Path(scenario) if scenario is not None else DEFAULT_MISSION
-    args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed, realtime=realtime,
+    args = argparse.Namespace(wind=wind, turbulence=turbulence, seed=seed,
+                              scenario=None if scenario_file is None else str(scenario_file),
+                              realtime=realtime,
                               speedup=speedup, estimator=estimator, controller=controller,
                               log=None if log is None else str(log),
                               signing_key=None if signing_key is None else str(signing_key),
                               home_item=home_item)
-    home_mission, _, _, log_path, scenario_text = prepare(args, scenario_path)
+    home_mission, flown, log_path, scenario_text = prepare(args, scenario_path)
     faults = None
     if link_faults:
         from mpflight.faults import ProxyThreads, parse_spec
@@ -386,7 +391,7 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str = "0@270", seed:
     client = GcsClient(signing_key=_key(signing_key))
     # through a proxy, telemetry must go only to the proxy (which forwards it to the client)
     gcs_target = "none" if faults else f"127.0.0.1:{client.address[1]}"
-    pair = Pair(companion_args(args, scenario_path, home_mission, log_path, gcs_target,
+    pair = Pair(companion_args(args, flown, scenario_path, home_mission, log_path, gcs_target,
                                hold=False), toml)
     route_through(pair, faults)
     gcs = SitlGcs(client, pair, log_path, home_mission)

@@ -1,9 +1,10 @@
 """Start the bridge and the companion as two processes on free loopback ports, and stop them.
 
 Used by ``mpflight fly`` and ``mpflight sitl``. The scenario the bridge flies is written as a
-TOML file next to the log: start over the mission's home, at the first waypoint's altitude and
-the cruise airspeed, heading for the first waypoint (take-off is out of scope), with the wind,
-turbulence and seed asked for. Both children are ended by :meth:`Pair.stop` (SIGTERM, then
+TOML file next to the log (:func:`flight_scenario`): the user's scenario file if one is given
+(``--scenario``), with the start over the mission's home, at the first waypoint's altitude and the
+cruise airspeed, heading for the first waypoint (take-off is out of scope), and the wind,
+turbulence and seed asked for on the command line. Both children are ended by :meth:`Pair.stop` (SIGTERM, then
 SIGKILL after a grace period), which ``with Pair(...)`` calls on any exit, Ctrl-C included.
 """
 from __future__ import annotations
@@ -17,8 +18,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.mission import POSITION_COMMANDS, Mission
+
+if TYPE_CHECKING:
+    from sim_bridge.scenario import Scenario
 
 #: the companion may build the explicit controllers first (a cache miss: about 25 s)
 READY_TIMEOUT_S = 600.0
@@ -47,19 +52,51 @@ def start_state(mission: Mission, airspeed: float) -> StartState:
                       heading)
 
 
-def scenario_toml(start: StartState, seed: int, wind_speed: float, wind_from_deg: float,
-                  turbulence: str, realtime: bool, speedup: float) -> str:
-    """A bridge scenario file (docs/bridge.md keys)."""
-    return "\n".join([
-        f"seed = {int(seed)}",
-        "[start]",
-        f"lat_deg = {start.lat_deg!r}", f"lon_deg = {start.lon_deg!r}", f"alt_m = {start.alt_m!r}",
-        f"airspeed_mps = {start.airspeed_mps!r}", f"heading_deg = {start.heading_deg!r}",
-        "[wind]", f"speed_mps = {wind_speed!r}", f"from_deg = {wind_from_deg % 360.0!r}",
-        "[wind.turbulence]", f'severity = "{turbulence}"',
-        "[lockstep]", f"enabled = {'false' if realtime else 'true'}", f"speedup = {speedup!r}",
-        "",
-    ])
+def flight_scenario(start: StartState, *, base: Path | None = None, seed: int | None = None,
+                    wind: tuple[float, float] | None = None, turbulence: str | None = None,
+                    realtime: bool = False, speedup: float = 1.0) -> tuple[str, "Scenario"]:
+    """The scenario the bridge flies, as TOML text and as the parsed ``Scenario``.
+
+    It is the scenario file ``base`` (docs/bridge.md keys; None: the built-in defaults) with
+    the start put over the mission (``start``), lockstep and speed-up as the command line asks,
+    and the seed, wind (speed m/s, degrees true it blows FROM) and turbulence severity given on
+    the command line in place of the file's (None: the file's). A bad ``base`` raises
+    ``ScenarioError`` naming the file and key, before anything starts."""
+    import tomllib
+
+    import tomli_w
+
+    from sim_bridge.scenario import load_scenario, parse_scenario
+
+    table: dict = {}
+    if base is not None:
+        load_scenario(base)                        # judged as the bridge would judge it
+        table = tomllib.loads(Path(base).read_text(encoding="utf-8"))
+    overlay: dict = {
+        "start": {"lat_deg": start.lat_deg, "lon_deg": start.lon_deg, "alt_m": start.alt_m,
+                  "airspeed_mps": start.airspeed_mps, "heading_deg": start.heading_deg},
+        "lockstep": {"enabled": not realtime, "speedup": speedup},
+    }
+    if seed is not None:
+        overlay["seed"] = int(seed)
+    if wind is not None:
+        overlay["wind"] = {"speed_mps": wind[0], "from_deg": wind[1] % 360.0}
+    if turbulence is not None:
+        overlay.setdefault("wind", {})["turbulence"] = {"severity": turbulence}
+    text = tomli_w.dumps(_merged(table, overlay))
+    source = f"{base} + command line" if base is not None else "command line"
+    return text, parse_scenario(text, source)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys put in, tables merged key by key (neither is changed)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _drain(stream, sink: list[str]) -> None:

@@ -46,8 +46,8 @@ def run(args: argparse.Namespace) -> int:
     ready = setup(args, "sitl")
     if isinstance(ready, int):
         return ready
-    mission_path, mission, log_path, scenario_path = ready
-    pair = Pair(companion_args(args, mission_path, mission, log_path, args.gcs_target, hold=False),
+    mission_path, mission, log_path, scenario_path, flown = ready
+    pair = Pair(companion_args(args, flown, mission_path, mission, log_path, args.gcs_target, hold=False),
                 scenario_path)
     stop: list = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))

@@ -9,6 +9,7 @@ from companion.cli import add_arguments as companion_arguments
 from companion.flight.mission_files import load_mission
 from companion.replay import build_core
 from mpflight.fly import DEFAULT_MISSION, companion_args
+from sim_bridge.scenario import Scenario
 from mpflight.sitl import add_arguments as sitl_arguments
 from tests.gcs_fake import FakeGcs
 
@@ -34,8 +35,8 @@ def test_sitl_passes_home_item_to_the_companion():
         sitl_arguments(parser)
         args = parser.parse_args(extra)
         mission = load_mission(DEFAULT_MISSION)
-        out = companion_args(args, DEFAULT_MISSION, mission, DEFAULT_MISSION.with_suffix(".mcap"),
-                             args.gcs_target, hold=False)
+        out = companion_args(args, Scenario(), DEFAULT_MISSION, mission,
+                             DEFAULT_MISSION.with_suffix(".mcap"), args.gcs_target, hold=False)
         assert ("--home-item" in out) is expected
 
 
