@@ -15,8 +15,12 @@ processing order, with SIMULATION time (MAVLink ``time_usec`` * 1000 -> MCAP ``l
 - :meth:`FlightLog.topic` writes internal topics as JSON with a schema given or derived from the
   first payload (:func:`infer_json_schema`); :meth:`FlightLog.truth` writes ``/truth/...``;
   :meth:`FlightLog.location` writes ``foxglove.LocationFix``.
-- every MCAP message carries a global ``sequence`` number (0, 1, 2, ... in write order, modulo
-  2**32), so replay can restore the exact processing order even among equal log times.
+- messages are stored in the order of the calls (the companion's processing order), so file order
+  restores the exact processing order even among equal log times. The MCAP writer is
+  foxglove-sdk's native one (:class:`FoxgloveMcapWriter`, the default; it numbers ``sequence``
+  per channel) or the ``mcap`` package's pure-Python one (:class:`PythonMcapWriter`, kept for
+  comparison; it writes a global ``sequence``); ``companion.logread`` numbers the messages by
+  their file order either way (``LogMessage.sequence`` = 0, 1, 2, ... over all topics).
 
 Determinism: payloads hold no wall-clock values; the wall clock only decides when a chunk is
 flushed (at least every ``flush_interval_s`` seconds, checked on each write), so two runs with the
@@ -30,14 +34,14 @@ arrays are converted to Python numbers and lists; ``bytes`` in a char field beco
 from __future__ import annotations
 
 import keyword
+import logging
 import os
 import time
 from collections.abc import Callable, Mapping
 from importlib import metadata as importlib_metadata
-from typing import Any
+from typing import Any, Protocol
 
 import orjson
-from mcap.writer import CompressionType, Writer
 
 #: MCAP encodings used in the log
 SCHEMA_ENCODING = "jsonschema"
@@ -54,7 +58,7 @@ RUN_METADATA = "run"
 VERSIONS_METADATA = "versions"
 LOG_FORMAT_VERSION = "1"
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+COMPRESSIONS = ("zstd", "lz4", "none")
 
 #: names of the MAVLink header fields added to every decoded message
 HEADER_FIELDS = ("_sysid", "_compid", "_seq")
@@ -274,7 +278,7 @@ def software_versions() -> dict[str, str]:
 
     versions = {"python": platform.python_version(), "log_format": LOG_FORMAT_VERSION,
                 "mpflight": __version__}
-    for dist in ("pymavlink", "mcap", "numpy", "scipy", "jsbsim", "piqp", "daqp"):
+    for dist in ("pymavlink", "foxglove-sdk", "mcap", "numpy", "scipy", "jsbsim", "piqp", "daqp"):
         try:
             versions[dist] = importlib_metadata.version(dist)
         except importlib_metadata.PackageNotFoundError:
@@ -282,18 +286,28 @@ def software_versions() -> dict[str, str]:
     return versions
 
 
-def _payload_builder(names: tuple[str, ...]) -> Callable[[Any, tuple[int, int, int]], dict[str, Any]]:
-    """``f(msg, header)`` -> the decoded-JSON dict of a message type with fields ``names`` and
-    the :data:`HEADER_FIELDS` from ``header``, compiled once per type into one dict display
+def _payload_builder(names: tuple[str, ...]) -> Callable[[Any, bytes], dict[str, Any]]:
+    """``f(msg, raw)`` -> the decoded-JSON dict of a message type with fields ``names`` and the
+    :data:`HEADER_FIELDS` of the frame ``raw`` (read from a MAVLink 2 frame's bytes directly,
+    else by :func:`_frame_header`), compiled once per type into one function with dict displays
     (as ``dataclasses`` compiles its ``__init__``): half the cost of zipping the keys with an
     attrgetter's values, on every MAVLink message logged. The names are pymavlink's field
     names, checked to be identifiers."""
     bad = [n for n in names if not n.isidentifier() or keyword.iskeyword(n) or n.startswith("_")]
     if bad:
         raise ValueError(f"not a MAVLink field name: {bad}")
-    items = [f"{name!r}: m.{name}" for name in names]
-    items += [f"{name!r}: h[{k}]" for k, name in enumerate(HEADER_FIELDS)]
-    return eval(f"lambda m, h: {{{', '.join(items)}}}", {})  # noqa: S307 - names checked above
+    fields = "".join(f"{name!r}: m.{name}, " for name in names)
+
+    def display(header: tuple[str, str, str]) -> str:
+        return "{" + fields + ", ".join(f"{n!r}: {v}" for n, v in zip(HEADER_FIELDS, header)) + "}"
+    source = (f"def payload(m, r):\n"
+              f"    if len(r) >= 7 and r[0] == 0xFD:\n"
+              f"        return {display(('r[5]', 'r[6]', 'r[4]'))}\n"
+              f"    h = frame_header(r, m)\n"
+              f"    return {display(('h[0]', 'h[1]', 'h[2]'))}\n")
+    scope: dict[str, Any] = {"frame_header": _frame_header}
+    exec(source, scope)  # noqa: S102 - names checked above
+    return scope["payload"]
 
 
 class _MavlinkType:
@@ -301,12 +315,159 @@ class _MavlinkType:
 
     __slots__ = ("payload", "schema_id")
 
-    def __init__(self, msg_cls: type, schema_id: int):
+    def __init__(self, msg_cls: type, schema_id: Any):
         self.payload = _payload_builder(tuple(msg_cls.fieldnames))
         self.schema_id = schema_id
 
 
+# ------------------------------------------------------------------------------ MCAP writers
+#: ``emit(data, log_time_ns)``: writes one message on one channel (publish time = log time)
+Emit = Callable[[bytes, int], None]
+
+
+class McapSink(Protocol):
+    """What :class:`FlightLog` needs of an MCAP writer; messages are written in call order."""
+
+    def schema(self, name: str, encoding: str, data: bytes) -> Any: ...
+    def channel(self, topic: str, encoding: str, schema: Any, metadata: dict[str, str]) -> Emit: ...
+    def metadata(self, name: str, data: dict[str, str]) -> None: ...
+    def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None: ...
+    def flush(self) -> None: ...
+    def close(self) -> None: ...
+
+
+class _SameTopicFilter(logging.Filter):
+    """Drops foxglove-sdk's warning about a second channel on a topic: the log has one channel per
+    MAVLink peer on each MAVLink topic on purpose (docs/topics.md), which MCAP allows."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "already exists in this context" not in record.getMessage()
+
+
+logging.getLogger("foxglove.context").addFilter(_SameTopicFilter())
+
+
+class FoxgloveMcapWriter:
+    """foxglove-sdk's native (Rust) MCAP writer, one ``foxglove.Context`` per file.
+
+    Each message costs about a third of the ``mcap`` package's ``Writer.add_message`` (docs/log.md).
+    Its ``sequence`` field is a per-channel counter set by the SDK (readers use file order).
+    Compression runs in the calling thread (``compression_threads=0``), so the cost is where the
+    write is and no thread competes with the simulation for a core. A metadata record with no
+    entries is not written (the SDK skips it).
+    """
+
+    def __init__(self, path: str, *, chunk_size: int, compression: str):
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        codec = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[compression]
+        options = MCAPWriteOptions(compression=codec, profile="", chunk_size=chunk_size,
+                                   compression_threads=0)
+        self._foxglove = foxglove
+        self._context = foxglove.Context()
+        self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
+                                          writer_options=options)
+        self._channels: list[Any] = []
+
+    def schema(self, name: str, encoding: str, data: bytes) -> Any:
+        return self._foxglove.Schema(name=name, encoding=encoding, data=data)
+
+    def channel(self, topic: str, encoding: str, schema: Any, metadata: dict[str, str]) -> Emit:
+        # the Context's own channel factory (what foxglove.Channel(context=...) calls): the public
+        # Channel refuses a schemaless channel that is not JSON, as /mavlink/*/raw is
+        channel = self._context._create_channel(topic, message_encoding=encoding, schema=schema,
+                                                metadata=metadata or None)
+        self._channels.append(channel)
+        return channel.log   # the native log(bytes, log_time)
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.write_metadata(name, data)
+
+    def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
+        self._writer.attach(log_time=log_time_ns, create_time=0, name=name, media_type=media_type,
+                            data=data)
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+    def close(self) -> None:
+        self._writer.close()
+        for channel in self._channels:
+            channel.close()
+
+
+class PythonMcapWriter:
+    """The ``mcap`` package's pure-Python ``Writer`` (the log's writer before foxglove-sdk; kept
+    for ``benchmarks/logger_bench.py`` and as a fallback). It writes a global ``sequence``
+    (0, 1, 2, ... in write order, modulo 2**32) on every message."""
+
+    def __init__(self, path: str, *, chunk_size: int, compression: str):
+        from mcap.writer import CompressionType, Writer
+
+        codec = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                 "none": CompressionType.NONE}[compression]
+        self._file = open(path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=codec)
+        self._writer.start(profile="", library=f"mpflight logger {LOG_FORMAT_VERSION}")
+        self._sequence = 0
+
+    def schema(self, name: str, encoding: str, data: bytes) -> Any:
+        return self._writer.register_schema(name, encoding, data)
+
+    def channel(self, topic: str, encoding: str, schema: Any, metadata: dict[str, str]) -> Emit:
+        channel_id = self._writer.register_channel(topic, encoding, schema or 0, metadata)
+        add = self._writer.add_message
+
+        def emit(data: bytes, time_ns: int) -> None:
+            seq = self._sequence
+            self._sequence = seq + 1
+            add(channel_id, time_ns, data, time_ns, seq & 0xFFFFFFFF)
+        return emit
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+
+    def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
+        self._writer.add_attachment(create_time=0, log_time=log_time_ns, name=name,
+                                    media_type=media_type, data=data)
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._file.close()
+
+
+#: the MCAP writers a FlightLog can use, by name (``writer=``)
+WRITERS: dict[str, Callable[..., McapSink]] = {"foxglove": FoxgloveMcapWriter,
+                                               "mcap": PythonMcapWriter}
+
+
 # ---------------------------------------------------------------------------------- the log
+#: what the log caches per (direction, peer, message name): the raw channel's writer, the decoded
+#: channel's (None for frames logged raw only) and the message type's payload builder
+_Route = tuple[Emit, Emit | None, _MavlinkType | None]
+
+
+_dumps = orjson.dumps
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _write_mavlink(route: _Route, raw: bytes, msg: Any, time_ns: int) -> None:
+    """The raw frame, then its decoded JSON (if the route has a decoded channel)."""
+    raw_channel, channel, mtype = route
+    raw_channel(raw, time_ns)
+    if channel is not None:
+        payload = mtype.payload(msg, raw)
+        try:   # encode_json's call, inlined on this path (every MAVLink message)
+            data = _dumps(payload, default=_json_default, option=_NUMPY)
+        except orjson.JSONEncodeError:
+            data = encode_json(payload)   # raises its clear TypeError
+        channel(data, time_ns)
+
+
 class FlightLog:
     """An MCAP flight log being written (see the module docstring and docs/topics.md).
 
@@ -320,10 +481,12 @@ class FlightLog:
             to the file (None: only on :meth:`flush`, size and :meth:`close`).
         on_flush: called after every flush with the number of messages then in the file.
         clock: the wall clock used for ``flush_interval_s`` (seconds; for tests).
+        writer: the MCAP writer, a key of :data:`WRITERS`: ``"foxglove"`` (foxglove-sdk's native
+            writer, the default) or ``"mcap"`` (the ``mcap`` package's Python writer).
         defer: queue the writes (the MAVLink messages' JSON encoding and every MCAP write) until
             :meth:`drain`, so a caller can answer first and log after: the companion process
             sends its answer to the bridge, then drains while the bridge steps its physics.
-            Sequence numbers, times, order and errors in the arguments are fixed at the call;
+            Times, order and errors in the arguments are fixed at the call;
             at most ``MAX_PENDING`` writes wait (more drain at once), and :meth:`flush`,
             :meth:`metadata`, :meth:`attach` and :meth:`close` drain first.
     """
@@ -339,20 +502,21 @@ class FlightLog:
         on_flush: Callable[[int], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
         defer: bool = False,
+        writer: str = "foxglove",
     ):
-        if compression not in _COMPRESSION:
-            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {compression!r}")
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}")
+        if writer not in WRITERS:
+            raise ValueError(f"writer must be one of {sorted(WRITERS)}, got {writer!r}")
         self.path = str(path)
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="", library=f"mpflight logger {LOG_FORMAT_VERSION}")
-        self._schemas: dict[str, tuple[int, bytes]] = {}
-        self._raw_channels: dict[tuple[str, str], int] = {}
+        self._sink = WRITERS[writer](self.path, chunk_size=chunk_size, compression=compression)
+        self._schemas: dict[str, tuple[Any, bytes]] = {}
+        self._raw_channels: dict[tuple[str, str], Emit] = {}
         self._mav_types: dict[str, _MavlinkType] = {}
-        self._mav_channels: dict[tuple[str, str, str], int] = {}
-        self._mav_routes: dict[tuple[str, str, str], tuple[int, int | None, _MavlinkType | None]] = {}
-        self._topic_channels: dict[str, int] = {}
+        self._mav_channels: dict[tuple[str, str, str], Emit] = {}
+        self._mav_routes: dict[tuple[str, str, str], _Route] = {}
+        self._topic_channels: dict[str, Emit] = {}
         self._sequence = 0
         self._last_time_ns = 0
         self._flushed = 0
@@ -365,7 +529,7 @@ class FlightLog:
         self._pending: list[tuple[Callable[..., None], tuple]] = []
         self.metadata(RUN_METADATA, metadata)
         self.metadata(VERSIONS_METADATA, software_versions())
-        self._file.flush()   # header and metadata survive even a kill before the first chunk
+        self._sink.flush()   # header and metadata survive even a kill before the first chunk
 
     # -- counters
     @property
@@ -379,7 +543,7 @@ class FlightLog:
         return self._flushed
 
     # -- registration (once per schema name / channel)
-    def _schema_id(self, name: str, schema: Mapping[str, Any], topic: str) -> int:
+    def _schema_id(self, name: str, schema: Mapping[str, Any], topic: str) -> Any:
         data = _schema_bytes(schema)
         known = self._schemas.get(name)
         if known is not None:
@@ -389,24 +553,23 @@ class FlightLog:
             return known[0]
         if schema.get("type") != "object":
             raise ValueError(f"topic {topic}: schema {name!r} must describe a JSON object")
-        schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, data)
+        schema_id = self._sink.schema(name, SCHEMA_ENCODING, data)
         self._schemas[name] = (schema_id, data)
         return schema_id
 
-    def _raw_channel(self, direction: str, peer: str) -> int:
+    def _raw_channel(self, direction: str, peer: str) -> Emit:
         key = (direction, peer)
         channel = self._raw_channels.get(key)
         if channel is None:
             if direction not in DIRECTIONS or peer not in PEERS:
                 raise ValueError(f"mavlink: direction must be one of {DIRECTIONS} and peer one of "
                                  f"{PEERS}, got direction={direction!r} peer={peer!r}")
-            channel = self._writer.register_channel(
-                RAW_TOPIC.format(direction=direction), RAW_ENCODING, 0,
-                {"direction": direction, "peer": peer})
+            channel = self._sink.channel(RAW_TOPIC.format(direction=direction), RAW_ENCODING, None,
+                                         {"direction": direction, "peer": peer})
             self._raw_channels[key] = channel
         return channel
 
-    def _mavlink_channel(self, direction: str, peer: str, msg: Any) -> tuple[int, _MavlinkType]:
+    def _mavlink_channel(self, direction: str, peer: str, msg: Any) -> tuple[Emit, _MavlinkType]:
         name = msg.msgname
         mtype = self._mav_types.get(name)
         if mtype is None:
@@ -416,29 +579,22 @@ class FlightLog:
         key = (direction, peer, name)
         channel = self._mav_channels.get(key)
         if channel is None:
-            channel = self._writer.register_channel(
-                DECODED_TOPIC.format(direction=direction, name=name), JSON_ENCODING,
-                mtype.schema_id, {"direction": direction, "peer": peer})
+            channel = self._sink.channel(DECODED_TOPIC.format(direction=direction, name=name),
+                                         JSON_ENCODING, mtype.schema_id,
+                                         {"direction": direction, "peer": peer})
             self._mav_channels[key] = channel
         return channel, mtype
 
     # -- writing
-    def _add(self, channel: int, time_ns: int, data: bytes) -> None:
-        seq = self._sequence
-        self._sequence = seq + 1
+    def _add(self, emit: Emit, time_ns: int, data: bytes) -> None:
+        self._sequence += 1
         self._last_time_ns = time_ns
         if self._defer:
-            self._queue(self._write, (channel, time_ns, data, seq))
+            self._pending.append((emit, (data, time_ns)))
+            if len(self._pending) >= MAX_PENDING:
+                self.drain()
         else:
-            self._write(channel, time_ns, data, seq)
-
-    def _write(self, channel: int, time_ns: int, data: bytes, seq: int) -> None:
-        self._writer.add_message(channel, time_ns, data, time_ns, seq & 0xFFFFFFFF)
-
-    def _queue(self, write: Callable[..., None], args: tuple) -> None:
-        self._pending.append((write, args))
-        if len(self._pending) >= MAX_PENDING:
-            self.drain()
+            emit(data, time_ns)
 
     def drain(self) -> None:
         """Carry out the queued writes (``defer``), in call order; then flush if due."""
@@ -472,33 +628,24 @@ class FlightLog:
             route = self._mavlink_route(direction, peer, msg, name)
         if type(raw) is not bytes:
             raw = bytes(raw)
-        seq = self._sequence
-        self._sequence = seq + (1 if route[1] is None else 2)
+        self._sequence += 1 if route[1] is None else 2
         self._last_time_ns = time_ns
         if self._defer:
-            self._queue(self._write_mavlink, (route, raw, msg, time_ns, seq))
+            pending = self._pending
+            pending.append((_write_mavlink, (route, raw, msg, time_ns)))
+            if len(pending) >= MAX_PENDING:
+                self.drain()
             return
-        self._write_mavlink(route, raw, msg, time_ns, seq)
+        _write_mavlink(route, raw, msg, time_ns)
         self._after_write()
 
-    def _write_mavlink(self, route: tuple[int, int | None, _MavlinkType | None], raw: bytes,
-                       msg: Any, time_ns: int, seq: int) -> None:
-        """The raw frame with sequence number ``seq``, its decoded JSON (if any) with ``seq + 1``."""
-        raw_channel, channel, mtype = route
-        add = self._writer.add_message
-        add(raw_channel, time_ns, raw, time_ns, seq & 0xFFFFFFFF)
-        if channel is not None:
-            add(channel, time_ns, encode_json(mtype.payload(msg, _frame_header(raw, msg))),
-                time_ns, (seq + 1) & 0xFFFFFFFF)
-
-    def _mavlink_route(self, direction: str, peer: str, msg: Any,
-                       name: str) -> tuple[int, int | None, _MavlinkType | None]:
+    def _mavlink_route(self, direction: str, peer: str, msg: Any, name: str) -> _Route:
         """(raw channel, decoded channel, field cache) of a message name on one link, registered
         on first use; decoded channel None for frames logged raw only (those of no message,
         BAD_DATA, UNKNOWN_<id>: the latter are not cached, their names being unbounded)."""
         raw_channel = self._raw_channel(direction, peer)
         if not name or name == "BAD_DATA" or name.startswith("UNKNOWN_"):
-            route: tuple[int, int | None, _MavlinkType | None] = (raw_channel, None, None)
+            route: _Route = (raw_channel, None, None)
             if name.startswith("UNKNOWN_"):
                 return route
         else:
@@ -520,7 +667,7 @@ class FlightLog:
                 raise ValueError(f"topic names are slash paths like /estimator/wind, got {name!r}")
             schema_id = self._schema_id(schema_name, schema if schema is not None
                                         else infer_json_schema(payload), name)
-            channel = self._writer.register_channel(name, JSON_ENCODING, schema_id)
+            channel = self._sink.channel(name, JSON_ENCODING, schema_id, {})
             self._topic_channels[name] = channel
         try:
             data = encode_json(payload)
@@ -569,7 +716,7 @@ class FlightLog:
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """Write a metadata record (values that are not strings are stored as compact JSON)."""
         self.drain()
-        self._writer.add_metadata(name, _stringify(data, f"metadata {name!r}"))
+        self._sink.metadata(name, _stringify(data, f"metadata {name!r}"))
 
     def attach(self, name: str, data: bytes | str, media_type: str, time_ns: int | None = None) -> None:
         """Attach a file (e.g. the mission), stamped with ``time_ns`` or the last message's time."""
@@ -577,13 +724,12 @@ class FlightLog:
             data = data.encode()
         stamp = self._last_time_ns if time_ns is None else int(time_ns)
         self.drain()
-        self._writer.add_attachment(create_time=0, log_time=stamp, name=name,
-                                    media_type=media_type, data=bytes(data))
+        self._sink.attach(name, media_type, bytes(data), stamp)
 
     def flush(self) -> None:
         """Close the open chunk and push everything to the OS (survives SIGKILL, not power loss)."""
         self._write_pending()
-        self._writer.flush()
+        self._sink.flush()
         self._flushed = self._sequence
         self._last_flush = self._clock()
         if self._on_flush is not None:
@@ -595,8 +741,7 @@ class FlightLog:
             return
         self._closed = True
         self.drain()
-        self._writer.finish()
-        self._file.close()
+        self._sink.close()
         self._flushed = self._sequence
 
     def __enter__(self) -> FlightLog:

@@ -6,10 +6,13 @@ with the mcap streaming reader over every complete top-level record, stopping at
 truncated or corrupt one (a chunk counts only when it is whole and its CRC matches), and
 :class:`LogInfo` says how much was recovered (messages, topics, last log time, bytes used of the
 file size). Messages come in file order, which is the writer's processing order (see
-``companion.logger``, whose topics are documented in ``docs/topics.md``).
+``companion.logger``, whose topics are documented in ``docs/topics.md``), and are numbered in it:
+``LogMessage.sequence`` is a message's position among all the file's messages (0, 1, 2, ...),
+whatever the MCAP ``sequence`` field holds (foxglove-sdk's writer numbers it per channel, the
+``mcap`` package's as the logger told it: the same global position).
 
 ``recover(in_path, out_path)`` rewrites what is readable into a complete indexed log with the same
-schemas, channels, messages (times and sequence numbers kept), metadata and attachments, plus a
+schemas, channels, messages (times kept, ``sequence`` = file position), metadata and attachments, plus a
 ``recovery`` metadata record saying what was recovered from where.
 """
 from __future__ import annotations
@@ -25,8 +28,8 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata,
-                          Schema)
+from mcap.records import (Attachment, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
+                          Metadata, Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
@@ -44,7 +47,9 @@ class LogReadError(Exception):
 
 @dataclass(frozen=True)
 class LogMessage:
-    """One message of a log: topic, simulation times in ns, the global sequence and the bytes."""
+    """One message of a log: topic, simulation times in ns, its position in the file's message
+    order (``sequence``: 0, 1, 2, ... over all topics, the writer's processing order) and the
+    bytes."""
 
     topic: str
     log_time_ns: int
@@ -280,9 +285,12 @@ class FlightLogReader:
         summary = self._summary
         assert summary is not None
         channels = {cid: ch for cid, ch in summary.channels.items() if wanted is None or ch.topic in wanted}
+        position = 0
         with open(self.path, "rb") as f:
             for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-                if index.message_index_offsets and not channels.keys() & index.message_index_offsets.keys():
+                skipped = _indexed_count(index)
+                if skipped is not None and not channels.keys() & index.message_index_offsets.keys():
+                    position += skipped
                     continue
                 f.seek(index.chunk_start_offset + 1 + 8)   # opcode and record length
                 try:
@@ -291,17 +299,22 @@ class FlightLogReader:
                     raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
                                        f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
                 for record in records:
-                    if isinstance(record, Message) and record.channel_id in channels:
-                        yield _log_message(record, channels[record.channel_id], summary.schemas)
+                    if isinstance(record, Message):
+                        if record.channel_id in channels:
+                            yield _log_message(record, channels[record.channel_id], summary.schemas,
+                                               position)
+                        position += 1
 
     def _streamed_messages(self, wanted: set[str] | None) -> Iterator[LogMessage]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        position = 0
         for record in _DataSection(self.path):
             if isinstance(record, Message):
                 channel = channels.get(record.channel_id)
                 if channel is not None and (wanted is None or channel.topic in wanted):
-                    yield _log_message(record, channel, schemas)
+                    yield _log_message(record, channel, schemas, position)
+                position += 1
             elif isinstance(record, Channel):
                 channels[record.id] = record
             elif isinstance(record, Schema):
@@ -335,10 +348,28 @@ class FlightLogReader:
         return [r for r in _DataSection(self.path) if isinstance(r, Attachment)]
 
 
-def _log_message(record: Message, channel: Channel, schemas: dict[int, Schema]) -> LogMessage:
+def _log_message(record: Message, channel: Channel, schemas: dict[int, Schema],
+                 position: int) -> LogMessage:
     return LogMessage(topic=channel.topic, log_time_ns=record.log_time,
-                      publish_time_ns=record.publish_time, sequence=record.sequence,
+                      publish_time_ns=record.publish_time, sequence=position,
                       data=record.data, channel=channel, schema=schemas.get(channel.schema_id))
+
+
+#: bytes of a MessageIndex record besides its entries: opcode, record length, channel id, the
+#: entries' byte length; each entry (log time, offset) is 16 bytes
+_MESSAGE_INDEX_OVERHEAD = 1 + 8 + 2 + 4
+_MESSAGE_INDEX_ENTRY = 16
+
+
+def _indexed_count(index: ChunkIndex) -> int | None:
+    """Messages in the chunk of ``index``, from the length of its message indexes (which hold
+    one entry per message); None when it has none (then the chunk must be read to count)."""
+    channels = len(index.message_index_offsets)
+    if not channels:
+        return None
+    entries, rest = divmod(index.message_index_length - _MESSAGE_INDEX_OVERHEAD * channels,
+                           _MESSAGE_INDEX_ENTRY)
+    return entries if rest == 0 and entries >= 0 else None
 
 
 def open_log(path: str | os.PathLike[str]) -> FlightLogReader:
@@ -363,8 +394,9 @@ def recover(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
             *, chunk_size: int = 1024 * 1024) -> LogInfo:
     """Rewrite the readable part of ``in_path`` into a complete, indexed log at ``out_path``.
 
-    Keeps schemas, channels (with their metadata), messages (log and publish times, sequence),
-    metadata and attachments, in file order, with the input's chunk compression; adds a
+    Keeps schemas, channels (with their metadata), messages (log and publish times; MCAP
+    ``sequence`` set to the message's file position, as :class:`LogMessage` numbers it), metadata
+    and attachments, in file order, with the input's chunk compression; adds a
     ``recovery`` metadata record. Reads by streaming even when the input has a summary (so a
     corrupt chunk in an indexed log ends the copy there). Returns what was copied, as the
     :class:`LogInfo` of the input (``damaged`` when the copy stopped before the data's end).
@@ -382,8 +414,8 @@ def recover(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
             header = record if isinstance(record, Header) else Header("", "")
             writer.start(profile=header.profile, library=header.library)
             started = True
+        _copy_record(writer, record, schema_ids, channel_ids, tally.n)
         tally.add(record)
-        _copy_record(writer, record, schema_ids, channel_ids)
     if not started:
         writer.start()
     info = tally.info()
@@ -396,12 +428,15 @@ def recover(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
     return info
 
 
-def _copy_record(writer: Writer, record: Any, schema_ids: dict[int, int], channel_ids: dict[int, int]) -> None:
-    """Write one data-section record to ``writer``, mapping schema and channel ids."""
+def _copy_record(writer: Writer, record: Any, schema_ids: dict[int, int], channel_ids: dict[int, int],
+                 position: int) -> None:
+    """Write one data-section record to ``writer``, mapping schema and channel ids; a message gets
+    ``position`` (messages before it) as its sequence."""
     if isinstance(record, Message):
         channel = channel_ids.get(record.channel_id)
         if channel is not None:
-            writer.add_message(channel, record.log_time, record.data, record.publish_time, record.sequence)
+            writer.add_message(channel, record.log_time, record.data, record.publish_time,
+                               position & 0xFFFFFFFF)
     elif isinstance(record, Schema):
         if record.id not in schema_ids:
             schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)

@@ -13,18 +13,19 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.records import Message
 
-from companion.logger import (LOCATION_FIX, MAX_PENDING, FlightLog, encode_json,
+from companion.logger import (LOCATION_FIX, MAX_PENDING, WRITERS, FlightLog, encode_json,
                               infer_json_schema)
+from companion.logread import open_log
 from tests.log_traffic import frames, mavlink
 
 N_FRAMES = 500   # 2 s of simulated lockstep traffic
 MISSION = b"QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.39\t8.54\t500\t1\n"
 
 
-def _write_typical_log(path: Path, compression: str = "zstd") -> list:
+def _write_typical_log(path: Path, compression: str = "zstd", writer: str = "foxglove") -> list:
     logged = list(frames(N_FRAMES, seed=7))
     with FlightLog(str(path), metadata={"seed": 7, "estimator": "mhe", "wind": [6.0, 270.0]},
-                   compression=compression, chunk_size=64 * 1024) as log:
+                   compression=compression, chunk_size=64 * 1024, writer=writer) as log:
         log.attach("mission.waypoints", MISSION, "text/plain")
         for i, f in enumerate(logged):
             log.mavlink(f.direction, f.raw, f.msg, f.time_ns, f.peer)
@@ -82,8 +83,13 @@ def test_counts_and_raw_bytes_are_exact_and_reparse_with_pymavlink(typical_log):
     # raw + decoded per MAVLink frame, and three internal topics per actuator frame
     assert summary.statistics.message_count == 2 * len(logged) + 3 * n_controls
     assert len(messages) == summary.statistics.message_count
-    # the global sequence numbers are the write order
-    assert [m.sequence for _, _, m in messages] == list(range(len(messages)))
+    # file order (what iter_messages(log_time_order=False) gives) is the order of the calls
+    calls = []
+    for f in logged:
+        calls += [(f"/mavlink/{f.direction}/raw", f.time_ns), (f"/mavlink/{f.direction}/{f.msg.msgname}", f.time_ns)]
+        if f.direction == "out" and f.msg.msgname == "HIL_ACTUATOR_CONTROLS":
+            calls += [("/estimator/wind", f.time_ns), ("/truth/wind", f.time_ns), ("/location", f.time_ns)]
+    assert [(c.topic, m.log_time) for _, c, m in messages] == calls
 
     for direction in ("in", "out"):
         raw = [(c.metadata["peer"], m.log_time, m.data) for _, c, m in messages
@@ -144,6 +150,40 @@ def test_other_compressions_read_back(tmp_path, compression):
     assert {ci.compression for ci in summary.chunk_indexes} == {"" if compression == "none" else "lz4"}
     raw = [m.data for _, c, m in messages if c.topic == "/mavlink/in/raw"]
     assert raw == [f.raw for f in logged if f.direction == "in"]
+
+
+def _everything(path: Path) -> tuple:
+    """What a log promises, read back by companion.logread: every message with its topic, times,
+    file position, bytes, channel (encoding, metadata) and schema; metadata; attachments."""
+    reader = open_log(path)
+    messages = [(m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, m.data,
+                 m.channel.message_encoding, dict(m.channel.metadata),
+                 None if m.schema is None else (m.schema.name, m.schema.encoding, m.schema.data))
+                for m in reader.messages()]
+    attachments = [(a.name, a.media_type, a.data, a.log_time, a.create_time)
+                   for a in reader.attachments()]
+    return messages, reader.metadata(), attachments, reader.info.topic_counts
+
+
+def test_both_writers_write_the_same_log(tmp_path):
+    """foxglove-sdk's writer (the default) and the mcap package's keep the same promises: the
+    same messages in the same order, channels, schemas, metadata records and attachment."""
+    assert set(WRITERS) == {"foxglove", "mcap"}
+    logged = _write_typical_log(tmp_path / "fg.mcap", writer="foxglove")
+    _write_typical_log(tmp_path / "py.mcap", writer="mcap")
+    native, python = _everything(tmp_path / "fg.mcap"), _everything(tmp_path / "py.mcap")
+    n_controls = sum(f.msg.msgname == "HIL_ACTUATOR_CONTROLS" for f in logged)
+    assert len(native[0]) == 2 * len(logged) + 3 * n_controls
+    assert native == python
+    assert [m[3] for m in native[0]] == list(range(len(native[0])))
+    assert dict(native[1])["versions"]["foxglove-sdk"] != "not installed"
+    # the chunk size is honoured: chunks close once past 64 KiB of records (a record is < 2 KiB)
+    sizes = {}
+    for name in ("fg", "py"):
+        with open(tmp_path / f"{name}.mcap", "rb") as f:
+            sizes[name] = [c.uncompressed_size for c in make_reader(f).get_summary().chunk_indexes]
+    assert len(sizes["fg"]) > 5 and all(64 * 1024 <= n < 66 * 1024 for n in sizes["fg"][:-1])
+    assert sizes["fg"] == sizes["py"]
 
 
 def test_non_finite_floats_are_null_in_json_but_exact_in_raw(tmp_path):
@@ -246,6 +286,8 @@ def test_bad_calls_are_clear_errors(tmp_path):
             log.topic("/b", "mpflight.A", {"y": 1.0}, 0)
         with pytest.raises(ValueError, match="slash"):
             log.topic("estimator", "mpflight.E", {"y": 1.0}, 0)
+    with pytest.raises(ValueError, match="writer must be one of"):
+        FlightLog(str(tmp_path / "w.mcap"), metadata={}, writer="rosbag")
     with pytest.raises(ValueError, match="compression"):
         FlightLog(str(tmp_path / "x.mcap"), metadata={}, compression="gzip")
 
@@ -290,3 +332,26 @@ def test_undecodable_frames_are_logged_raw_only(tmp_path):
     assert [(c.topic, c.metadata["peer"], m.data[:4]) for _, c, m in messages] == [
         ("/mavlink/in/raw", "gcs", b"\xfd\x01ga"), ("/mavlink/in/raw", "gcs", b"\xfd\x03\x00\x00"),
         ("/mavlink/in/raw", "bridge", b"\xfe")]
+
+
+def test_header_fields_of_mavlink_1_frames_and_of_frames_too_short_to_hold_one(tmp_path):
+    """_sysid/_compid/_seq come from the frame: MAVLink 2 and MAVLink 1 header layouts; from the
+    parsed message's header when the bytes hold none."""
+    from pymavlink.dialects.v10 import common as mavlink1
+    v1 = mavlink1.MAVLink(None, srcSystem=42, srcComponent=7)
+    v1.seq = 99
+    heartbeat = mavlink1.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)
+    raw_v1 = heartbeat.pack(v1)
+    v2 = mavlink.MAVLink(None, srcSystem=11, srcComponent=22)
+    v2.seq = 33
+    heartbeat2 = mavlink.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)
+    raw_v2 = heartbeat2.pack(v2)
+    with FlightLog(str(tmp_path / "h.mcap"), metadata={}) as log:
+        log.mavlink("in", raw_v1, heartbeat, 1, "gcs")
+        log.mavlink("in", raw_v2, heartbeat2, 2, "gcs")
+        log.mavlink("in", b"\xfd", heartbeat2, 3, "gcs")   # header from the parsed message
+    decoded = [json.loads(m.data) for _, c, m in _read_all(tmp_path / "h.mcap")[1]
+               if c.topic == "/mavlink/in/HEARTBEAT"]
+    assert [(p["_sysid"], p["_compid"], p["_seq"]) for p in decoded] == [
+        (42, 7, 99), (11, 22, 33), (11, 22, 33)]
+    assert all(p["type"] == 1 and p["autopilot"] == 3 for p in decoded)
