@@ -20,9 +20,11 @@ of a shared machine only ever adds time).
    writes done while the bridge would be stepping) is printed.
 2. The library floor: what the companion's MAVLink + logging share would still cost if all of
    its own code were free: the MCAP messages written and MAVLink frames decoded and packed per
-   simulated second (from the log's statistics), times the per-call CPU cost of ``mcap``'s
-   ``Writer.add_message`` and pymavlink's ``decode`` and ``encode`` + ``pack`` measured in this
-   run (warm, in a tight loop: a lower bound of their cost inside the loop).
+   simulated second (from the log's statistics), times the per-call CPU cost of the log's MCAP
+   writer (foxglove-sdk's native channel ``log``) and pymavlink's ``decode`` and ``encode`` +
+   ``pack`` measured in this run (warm, in a tight loop: a lower bound of their cost inside the
+   loop); the ``mcap`` package's ``Writer.add_message`` (the log's writer before) is printed
+   below it for comparison.
 3. With ``--fly``: ``mpflight fly`` itself (two processes, lockstep over UDP), its wall real-time
    factor from the summary.
 
@@ -163,13 +165,31 @@ def _per_call_us(fn, n: int) -> float:
     return 1e6 * best / n
 
 
+def _mcap_write_us(writer_name: str, n_channels: int, payloads: list[bytes], tmp: str) -> float:
+    """CPU us per message of one of ``companion.logger.WRITERS`` (zstd, 1 MiB chunks), writing
+    ``payloads`` round-robin on ``n_channels`` JSON channels."""
+    from companion.logger import WRITERS
+
+    sink = WRITERS[writer_name](os.path.join(tmp, f"floor-{writer_name}.mcap"),
+                                chunk_size=1024 * 1024, compression="zstd")
+    schema = sink.schema("s", "jsonschema", b"{}")
+    emits = [sink.channel(f"/c{k}", "json", schema, {}) for k in range(n_channels)]
+    state = {"k": 0}
+
+    def add() -> None:
+        k = state["k"] = state["k"] + 1
+        emits[k % n_channels](payloads[k % len(payloads)], k)
+
+    us = _per_call_us(add, 20000)
+    sink.close()
+    return us
+
+
 def library_floor(log_path: str, sim_s: float) -> list[tuple[str, float, float]]:
     """(what, count per simulated second, CPU us per call) of the library calls the companion
-    cannot avoid: counts from the log's statistics, costs measured now."""
-    import io
-
+    cannot avoid: counts from the log's statistics, costs measured now. A last row, not part of
+    the floor, is the ``mcap`` package's writer for comparison (count per simulated second, us)."""
     from mcap.reader import make_reader
-    from mcap.writer import Writer
 
     from companion.link.wire import make_mav, pack
 
@@ -181,16 +201,10 @@ def library_floor(log_path: str, sim_s: float) -> list[tuple[str, float, float]]
         n_in, n_out = count_on("/mavlink/in/raw"), count_on("/mavlink/out/raw")
         sizes = [len(m.data) for _, _, m in reader.iter_messages()]
         n_mcap = summary.statistics.message_count
-    writer = Writer(io.BytesIO())
-    writer.start()
-    schema = writer.register_schema("s", "jsonschema", b"{}")
-    channels = [writer.register_channel(f"/c{k}", "json", schema) for k in range(len(summary.channels))]
     payloads = [bytes(n) for n in sizes[:: max(1, len(sizes) // 2000)]]
-    state = {"k": 0}
-
-    def add() -> None:
-        k = state["k"] = state["k"] + 1
-        writer.add_message(channels[k % len(channels)], k, payloads[k % len(payloads)], k, k)
+    with tempfile.TemporaryDirectory() as tmp:
+        native, python = (_mcap_write_us(w, len(summary.channels), payloads, tmp)
+                          for w in ("foxglove", "mcap"))
 
     mav = make_mav()
     sensor = pack(mav, mav.hil_sensor_encode(1, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4,
@@ -198,11 +212,12 @@ def library_floor(log_path: str, sim_s: float) -> list[tuple[str, float, float]]
     decoder = make_mav(0, 0)
     controls = [0.1, -0.2, 0.0, 0.6] + [0.0] * 12
     return [
-        ("MCAP messages written (mcap Writer.add_message)", n_mcap / sim_s, _per_call_us(add, 20000)),
+        ("MCAP messages written (foxglove-sdk native log, the FlightLog's writer)", n_mcap / sim_s, native),
         ("MAVLink frames decoded (pymavlink decode, HIL_SENSOR)", n_in / sim_s,
          _per_call_us(lambda: decoder.decode(bytearray(sensor)), 5000)),
         ("MAVLink frames packed (pymavlink encode + pack, HIL_ACTUATOR_CONTROLS)", n_out / sim_s,
          _per_call_us(lambda: pack(mav, mav.hil_actuator_controls_encode(1, controls, 0, 1)), 5000)),
+        ("(not in the floor) the same with the mcap package's Writer.add_message", n_mcap / sim_s, python),
     ]
 
 
@@ -262,11 +277,13 @@ def main() -> int:
           f"({1000 * companion / sim:.2f} CPU ms / sim s in this run):")
     print(f"{'library call':72} {'per sim s':>9} {'us/call':>8} {'ms/sim s':>9}")
     floor_ms = 0.0
-    for name, rate, us in floor:
+    for name, rate, us in floor[:-1]:
         floor_ms += rate * us / 1000
         print(f"{name:72} {rate:9.0f} {us:8.2f} {rate * us / 1000:9.2f}")
     print(f"{'floor':72} {'':9} {'':8} {floor_ms:9.2f}  "
           f"({100 * floor_ms / (1000 * companion / sim):.0f}% of that share)")
+    name, rate, us = floor[-1]
+    print(f"{name:72} {rate:9.0f} {us:8.2f} {rate * us / 1000:9.2f}")
     if args.fly:
         s = fly_run(args.duration)
         print(f"mpflight fly (2 processes, lockstep UDP): {s['sim_seconds']:.0f} s simulated in "

@@ -386,21 +386,19 @@ def section_sitl(quick: bool, seed: int) -> str:
 # ------------------------------------------------------------------------------------------------
 
 def section_mcap(quick: bool, seed: int) -> str:
-    from benchmarks.logger_bench import measure
+    from benchmarks.logger_bench import COLUMNS, logging_ms_per_sim_s, measure, table_rows
     n_frames, repeats = (500, 1) if quick else (4000, 3)
     n, raw_bytes, rows = measure(n_frames, repeats)
-    body = [[c, mode, f"{m:,.0f}", f"{r:,.0f}", f"{size / 1024:,.0f}", f"{vs:.2f}"]
-            for c, mode, m, r, size, vs in rows]
-    zstd = next(r for r in rows if r[:2] == ("zstd", "mavlink"))
-    per_sim_s = n / zstd[2] / (n_frames * 0.004)
+    ms = {w: logging_ms_per_sim_s(rows, n_frames, w) for w in ("foxglove", "mcap")}
     return ("## MCAP logging throughput\n\n"
             f"`benchmarks/logger_bench.py`: {n} MAVLink messages of typical lockstep traffic "
-            f"({n_frames} frames of 4 ms, {raw_bytes / n:.0f} bytes a message), best of {repeats}. "
-            "`mavlink` is `FlightLog.mavlink` as the companion calls it (raw bytes + decoded JSON: "
-            "two MCAP messages each), `raw only` without the JSON, `mcap bare` the mcap writer "
-            "alone with the same bytes (the library's ceiling, measured in the same run).\n\n"
-            + table(["compression", "mode", "MAVLink msg/s", "MCAP msg/s", "file KiB", "vs bare"],
-                    body)
-            + f"\nWith zstd, raw + decoded, logging costs {per_sim_s * 1e3:.1f} ms per simulated "
-              f"second of this traffic: logging alone allows at most {1 / per_sim_s:.0f}x real "
-              "time.\n")
+            f"({n_frames} frames of 4 ms, {raw_bytes / n:.0f} bytes a message), best of {repeats}, "
+            "with each MCAP writer: `foxglove` (foxglove-sdk's native writer, the log's) and `mcap` "
+            "(the mcap package's Python writer). `mavlink` is `FlightLog.mavlink` as the companion "
+            "calls it (raw bytes + decoded JSON: two MCAP messages each), `raw only` without the "
+            "JSON, `bare` the writer alone with the same bytes (the library's ceiling); `vs mcap` "
+            "is the mcap writer's time over the row's, measured in the same run.\n\n"
+            + table(COLUMNS, table_rows(n, rows))
+            + f"\nWith zstd, raw + decoded, logging costs {ms['foxglove']:.1f} ms per simulated "
+              f"second of this traffic ({ms['mcap']:.1f} with the mcap writer): logging alone "
+              f"allows at most {1e3 / ms['foxglove']:.0f}x real time.\n")

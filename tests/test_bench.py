@@ -106,9 +106,10 @@ def test_mhe_sitl_and_mcap_sections_have_their_rows(page):
     asleep = next(r for r in sitl if "sleeping at once" in r[0])   # the wait without the spin
     assert float(asleep[2]) > 0 and float(asleep[3]) > 0
     (mcap,) = tables(s["## MCAP logging throughput"])
-    assert {(r[0], r[1]) for r in mcap} == {(c, m) for c in ("zstd", "lz4", "none")
-                                            for m in ("mavlink", "raw only", "mcap bare")}
-    assert all(float(r[5]) == 1.0 for r in mcap if r[1] == "mcap bare")
+    assert {(r[0], r[1], r[2]) for r in mcap} == {(c, w, m) for c in ("zstd", "lz4", "none")
+                                                  for w in ("foxglove", "mcap")
+                                                  for m in ("mavlink", "raw only", "bare")}
+    assert all(float(r[8]) == 1.0 for r in mcap if r[1] == "mcap")
 
 
 def test_unknown_section_is_refused_by_name(capsys):
