@@ -129,6 +129,12 @@ LOCATION_FIX = "foxglove.LocationFix"
 _ZERO_COVARIANCE = [0.0] * 9
 #: writes a deferred log queues at most before it drains by itself
 MAX_PENDING = 4096
+#: MCAP times are unsigned 64-bit nanoseconds
+MAX_TIME_NS = 2**64 - 1
+
+
+def _bad_time(what: str, time_ns: int) -> ValueError:
+    return ValueError(f"{what}: time {time_ns} ns is outside MCAP's 0..2**64-1 ns")
 
 
 # --------------------------------------------------------------------------------------- JSON
@@ -622,6 +628,8 @@ class FlightLog:
             peer: ``"bridge"`` or ``"gcs"``.
         """
         time_ns = int(time_ns)
+        if not 0 <= time_ns <= MAX_TIME_NS:
+            raise _bad_time(f"mavlink {direction} from/to {peer}", time_ns)
         name = getattr(msg, "msgname", "")   # "" for pymavlink's BAD_DATA and UNKNOWN_<id>
         route = self._mav_routes.get((direction, peer, name))
         if route is None:
@@ -673,7 +681,10 @@ class FlightLog:
             data = encode_json(payload)
         except TypeError as exc:
             raise TypeError(f"topic {name}: {exc}") from None
-        self._add(channel, int(time_ns), data)
+        time_ns = int(time_ns)
+        if not 0 <= time_ns <= MAX_TIME_NS:
+            raise _bad_time(f"topic {name}", time_ns)
+        self._add(channel, time_ns, data)
         if not self._defer:
             self._after_write()
 
@@ -723,6 +734,8 @@ class FlightLog:
         if isinstance(data, str):
             data = data.encode()
         stamp = self._last_time_ns if time_ns is None else int(time_ns)
+        if not 0 <= stamp <= MAX_TIME_NS:
+            raise _bad_time(f"attachment {name}", stamp)
         self.drain()
         self._sink.attach(name, media_type, bytes(data), stamp)
 

@@ -286,6 +286,16 @@ def test_bad_calls_are_clear_errors(tmp_path):
             log.topic("/b", "mpflight.A", {"y": 1.0}, 0)
         with pytest.raises(ValueError, match="slash"):
             log.topic("estimator", "mpflight.E", {"y": 1.0}, 0)
+    # times outside MCAP's u64 ns are refused at the call, also when deferred; the log stays whole
+    with FlightLog(str(tmp_path / "times.mcap"), metadata={}, defer=True) as log:
+        log.mavlink("in", frame.raw, frame.msg, 5, "bridge")
+        for bad_time in (-1, 2**64):
+            with pytest.raises(ValueError, match=f"topic /mission/state: time {bad_time} ns is outside"):
+                log.topic("/mission/state", "mpflight.MissionState", {"current": 1}, bad_time)
+            with pytest.raises(ValueError, match="mavlink in from/to bridge: time"):
+                log.mavlink("in", frame.raw, frame.msg, bad_time, "bridge")
+        log.topic("/mission/state", "mpflight.MissionState", {"current": 1}, 2**64 - 1)
+    assert [m.log_time_ns for m in open_log(tmp_path / "times.mcap").messages()] == [5, 5, 2**64 - 1]
     with pytest.raises(ValueError, match="writer must be one of"):
         FlightLog(str(tmp_path / "w.mcap"), metadata={}, writer="rosbag")
     with pytest.raises(ValueError, match="compression"):
