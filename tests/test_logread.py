@@ -82,6 +82,25 @@ def test_complete_log_is_read_through_its_index(complete_log):
     assert [(a.name, a.data) for a in reader.attachments()] == [("mission.waypoints", MISSION)]
 
 
+def test_sequence_is_the_file_position_also_when_chunks_are_skipped(complete_log, cut_log):
+    """Reading a few topics skips the chunks without them (counted from their message indexes):
+    the positions are those of the full read, through the index and by streaming; the MCAP
+    sequence field (foxglove-sdk's per-channel counter) is not what is reported."""
+    path, _ = complete_log
+    rare = ["/mavlink/in/HEARTBEAT", "/mavlink/out/SYS_STATUS"]
+    for log in (path, cut_log[0]):
+        reader = open_log(log)
+        everything = {m.sequence: (m.topic, m.log_time_ns, m.data) for m in reader.messages()}
+        picked = list(reader.messages(rare))
+        assert 5 <= len(picked) and {m.topic for m in picked} == set(rare)
+        assert all(everything[m.sequence] == (m.topic, m.log_time_ns, m.data) for m in picked)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    with_rare = [c for c in summary.chunk_indexes
+                 if {summary.channels[i].topic for i in c.message_index_offsets} & set(rare)]
+    assert 0 < len(with_rare) < len(summary.chunk_indexes) / 2   # most chunks were skipped
+
+
 def test_log_cut_at_60_percent_recovers_every_complete_chunk(complete_log, cut_log, tmp_path):
     path, _ = complete_log
     cut_path, expected = cut_log
