@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log", default=None, metavar="PATH",
                         help="MCAP log (default logs/<timestamp>-<mission>.mcap)")
     parser.add_argument("--no-log", action="store_true", help="write no log")
+    parser.add_argument("--foxglove", default=None, metavar="[HOST:]PORT",
+                        help="also serve the log live to Foxglove over WebSocket here (port 0: any "
+                             "free; host default 127.0.0.1); prints FOXGLOVE ws://HOST:PORT")
     parser.add_argument("--estimator", choices=ESTIMATORS, default="mhe",
                         help="wind estimator (default %(default)s; falls back to none when unavailable)")
     parser.add_argument("--controller", choices=CONTROLLERS, default="mpc",
@@ -127,7 +130,10 @@ def build(args: argparse.Namespace):
     log = None
     if not args.no_log:
         # defer: run_loop drains it after sending each answer (companion.process)
-        log = FlightLog(str(path), metadata=_metadata(args), defer=True)
+        live = parse_address(args.foxglove) if getattr(args, "foxglove", None) else None
+        log = FlightLog(str(path), metadata=_metadata(args), defer=True, live=live)
+        if live is not None:
+            print(f"FOXGLOVE ws://{live[0]}:{log.live_port}", flush=True)
         if mission_bytes is not None:
             media = "application/json" if mission_bytes.lstrip()[:1] == b"{" else "text/plain"
             log.attach(Path(args.mission).name, mission_bytes, media)
@@ -224,6 +230,8 @@ def run(args: argparse.Namespace) -> int:
         bridge_bind = parse_address(args.bridge_port)
         gcs_bind = parse_address(args.gcs_port)
         gcs_target = None if args.gcs_target == "none" else parse_address(args.gcs_target)
+        if args.foxglove and args.no_log:
+            raise ValueError("--foxglove serves the log: it cannot go with --no-log")
         if not args.bridge_timeout > 0:
             raise ValueError(f"--bridge-timeout must be a positive number of seconds, got "
                              f"{args.bridge_timeout}")

@@ -375,6 +375,7 @@ class FoxgloveMcapWriter:
         self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
                                           writer_options=options)
         self._channels: list[Any] = []
+        self._server: Any = None
 
     def schema(self, name: str, encoding: str, data: bytes) -> Any:
         return self._foxglove.Schema(name=name, encoding=encoding, data=data)
@@ -397,10 +398,23 @@ class FoxgloveMcapWriter:
     def flush(self) -> None:
         self._writer.flush()
 
+    def serve(self, host: str, port: int) -> int:
+        """Also stream every channel of this file live over the Foxglove WebSocket protocol, on
+        ``host:port`` (0: any free port); returns the port. Foxglove app: "Open connection",
+        ``ws://host:port``. Only channels a client subscribes to are sent."""
+        try:
+            self._server = self._foxglove.start_server(name="mpflight", host=host, port=port,
+                                                       context=self._context)
+        except RuntimeError as exc:      # foxglove-sdk's error for a port it cannot bind
+            raise OSError(f"Foxglove live view on {host}:{port}: {exc}") from None
+        return self._server.port
+
     def close(self) -> None:
         self._writer.close()
         for channel in self._channels:
             channel.close()
+        if self._server is not None:
+            self._server.stop()
 
 
 class PythonMcapWriter:
@@ -495,6 +509,8 @@ class FlightLog:
             Times, order and errors in the arguments are fixed at the call;
             at most ``MAX_PENDING`` writes wait (more drain at once), and :meth:`flush`,
             :meth:`metadata`, :meth:`attach` and :meth:`close` drain first.
+        live: (host, port) to serve the log live to Foxglove over WebSocket as it is written
+            (port 0: any free port; the port bound is :attr:`live_port`); foxglove writer only.
     """
 
     def __init__(
@@ -509,6 +525,7 @@ class FlightLog:
         clock: Callable[[], float] = time.monotonic,
         defer: bool = False,
         writer: str = "foxglove",
+        live: tuple[str, int] | None = None,
     ):
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}")
@@ -516,7 +533,11 @@ class FlightLog:
             raise ValueError(f"writer must be one of {sorted(WRITERS)}, got {writer!r}")
         self.path = str(path)
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        if live is not None and writer != "foxglove":
+            raise ValueError("a live view (live=) needs the foxglove writer")
         self._sink = WRITERS[writer](self.path, chunk_size=chunk_size, compression=compression)
+        #: the port the live Foxglove view listens on (None: no live view)
+        self.live_port = None if live is None else self._sink.serve(*live)
         self._schemas: dict[str, tuple[Any, bytes]] = {}
         self._raw_channels: dict[tuple[str, str], Emit] = {}
         self._mav_types: dict[str, _MavlinkType] = {}

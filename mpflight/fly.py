@@ -57,6 +57,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                         help="MCAP log (default logs/<timestamp>-<mission>.mcap)")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing key for the GCS link (docs/robustness.md)")
+    parser.add_argument("--foxglove", default=None, metavar="[HOST:]PORT",
+                        help="watch the flight live in Foxglove: the log served over WebSocket "
+                             "(e.g. 8765; docs/log.md)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -137,6 +140,8 @@ def companion_args(args: argparse.Namespace, flown, mission_path: Path, mission,
            "--meta", f"speedup={args.speedup}"]
     if getattr(args, "signing_key", None):
         out += ["--signing-key", str(args.signing_key)]
+    if getattr(args, "foxglove", None):
+        out += ["--foxglove", str(args.foxglove)]
     if getattr(args, "no_wind_in_mpc", False):
         out.append("--no-wind-in-mpc")
     if getattr(args, "home_item", False):
@@ -230,6 +235,8 @@ def run(args: argparse.Namespace) -> int:
     seen: dict = {}
     try:
         pair.start()
+        if "foxglove" in pair.ports:
+            print(f"mpflight fly: Foxglove live view at {pair.ports['foxglove']}", file=sys.stderr)
         seen = fly(pair, client, mission, args.max_sim_s, args.timeout)
     except (GcsError, RuntimeError) as exc:
         print(f"mpflight fly: {exc}", file=sys.stderr)

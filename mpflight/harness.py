@@ -346,7 +346,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
                log: str | Path | None = None, estimator: str = "mhe",
                controller: str = "mpc", signing_key: str | Path | None = None,
                realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
-               fault_seed: int = 1, home_item: bool = False) -> Iterator[SitlGcs]:
+               fault_seed: int = 1, home_item: bool = False,
+               foxglove: str | None = None) -> Iterator[SitlGcs]:
     """Start a pair (lockstep unless ``realtime``) and yield its :class:`SitlGcs`; stops both
     processes (and the fault proxies) on any exit.
 
@@ -367,6 +368,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
     applied by a seeded proxy on the bridge link (seed ``fault_seed``) and one on the GCS link
     (``fault_seed + 1``), as ``mpflight fly --link-faults``; see :attr:`SitlGcs.faults`.
     ``home_item``: ArduPilot's mission numbering towards the GCS (``mpflight sitl --home-item``).
+    ``foxglove``: ``[HOST:]PORT`` of a live Foxglove view of the log (``mpflight sitl
+    --foxglove``; "0": any free port); its ``ws://`` URL is ``gcs.pair.ports["foxglove"]``.
     """
     from mpflight.fly import companion_args, prepare, route_through
     from mpflight.gcs_client import GcsClient
@@ -379,7 +382,7 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
                               speedup=speedup, estimator=estimator, controller=controller,
                               log=None if log is None else str(log),
                               signing_key=None if signing_key is None else str(signing_key),
-                              home_item=home_item)
+                              home_item=home_item, foxglove=foxglove)
     home_mission, flown, log_path, scenario_text = prepare(args, scenario_path)
     faults = None
     if link_faults:

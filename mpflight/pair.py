@@ -147,14 +147,18 @@ def _spawn(name: str, args: list[str]) -> Child:
 
 
 def _ready_line(child: Child, timeout_s: float = READY_TIMEOUT_S) -> dict[str, str]:
-    """Wait for ``READY key=value ...`` on the child's stdout."""
+    """Wait for ``READY key=value ...`` on the child's stdout; a ``FOXGLOVE <url>`` line before
+    it (the companion's live view) is returned as ``foxglove=<url>``."""
     deadline = time.monotonic() + timeout_s
+    extra: dict[str, str] = {}
     while time.monotonic() < deadline:
         line = child.proc.stdout.readline()
         if not line:
             break
+        if line.startswith("FOXGLOVE "):
+            extra["foxglove"] = line.split()[1]
         if line.startswith("READY"):
-            return dict(kv.split("=", 1) for kv in line.split()[1:])
+            return {**extra, **dict(kv.split("=", 1) for kv in line.split()[1:])}
     child.stop(1.0)
     raise RuntimeError(f"{child.name} did not start: {''.join(child.stderr[-20:])}")
 

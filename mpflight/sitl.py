@@ -11,7 +11,8 @@ The aircraft starts airborne over home (of ``--mission``'s file, default the def
 the start state that ``mpflight fly`` uses) and loiters there (mode LOITER) until a GCS uploads
 a mission and starts it (MISSION_START or mode AUTO). Lockstep runs from the start, so the
 simulation runs as fast as the loop goes while it waits (use ``--realtime`` for a human at a
-GCS). It prints ``SITL gcs=<port> log=<path>`` on stdout once both processes are up (the port
+GCS). It prints ``SITL gcs=<port> log=<path>`` (and ``foxglove=ws://...`` with ``--foxglove``)
+on stdout once both processes are up (the port
 a GCS sends to; the companion also answers any GCS that sends from elsewhere) and runs until
 Ctrl-C, SIGTERM or ``--duration`` seconds of wall time.
 """
@@ -54,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         pair.start()
-        print(f"SITL gcs={pair.gcs_port} log={log_path}", flush=True)
+        live = f" foxglove={pair.ports['foxglove']}" if "foxglove" in pair.ports else ""
+        print(f"SITL gcs={pair.gcs_port} log={log_path}{live}", flush=True)
         while not stop and pair.alive():
             if args.duration is not None and time.monotonic() - t0 > args.duration:
                 break
