@@ -37,6 +37,7 @@ from typing import Any, Protocol
 import numpy as np
 
 import contract.mavlink as contract
+from contract.framing import codec
 from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
@@ -55,6 +56,11 @@ Outbound = list[tuple[str, bytes]]
 #: the log's nanosecond times (found by tests/test_fuzz_ports.py)
 MAX_SIM_US = 10**15
 #: /companion/event: one record per event (restart, lost/regained GCS or bridge; docs/topics.md)
+#: the answer, HIL_ACTUATOR_CONTROLS: framed from its payload struct (``contract.framing``), the
+#: bytes and message object of pymavlink's encode + pack (tests/test_framing.py)
+_ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
+_UNUSED_CONTROLS = [0.0] * 12
 EVENT_SCHEMA = {"type": "object", "properties": {"event": {"type": "string"}},
                 "required": ["event"], "additionalProperties": True}
 
@@ -212,11 +218,11 @@ class Core:
             if self.meas.ready:
                 self._guarded_control_step(t_us)
                 self._save_state()
-        msg = self.bridge_mav.hil_actuator_controls_encode(
-            t_us, list(self.controls) + [0.0] * 12,
-            M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0,
-            contract.LOCKSTEP_FLAG)
-        self._answer = pack(self.bridge_mav, msg)
+        controls = self.controls + _UNUSED_CONTROLS
+        mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
+        self._answer, msg = _ANSWER.pack(
+            self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
+            (t_us, controls, mode, contract.LOCKSTEP_FLAG))
         self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
         return out + self._send_gcs(self.link.tick(t_us))

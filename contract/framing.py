@@ -1,23 +1,42 @@
-"""Cutting a UDP datagram into MAVLink 2 frames: the one fast path both sides use.
+"""Cutting a UDP datagram into MAVLink 2 frames and decoding them: the one fast path both sides use.
 
 A datagram from the bridge or a GCS is almost always nothing but whole, unsigned MAVLink 2
-frames. Such a datagram is cut by the frames' length bytes and each frame decoded with
-pymavlink's own ``MAVLink.decode`` (what its byte parser calls once it has found a frame), which
-skips the byte parser's per-byte bookkeeping. Anything else (signed frames, MAVLink 1, garbage,
-a frame that fails its CRC) returns None here, and the caller gives the whole datagram to
-pymavlink's robust byte parser, so malformed input is judged and counted exactly as pymavlink
-judges it.
+frames. Such a datagram is cut by the frames' length bytes and each frame decoded on its own,
+skipping the byte parser's per-byte bookkeeping. A frame of a known message id is decoded by
+:class:`PlainV2Codec`: the CRC checked with fastcrc (:func:`crc_ok`), the payload unpacked by the
+pymavlink message class's own ``unpacker`` (zero-extended when a MAVLink 2 sender truncated it),
+and the message object filled in without pymavlink's generic ``MAVLink.decode`` (which builds
+lists, slices and checks per call); the object is the one ``MAVLink.decode`` makes: same class,
+fields, header, ``msgbuf``, payload and CRC (``tests/test_framing.py`` proves it over random
+payloads of every message type). Unknown ids go to ``MAVLink.decode`` (``MAVLink_unknown``).
+Anything else (signed frames, MAVLink 1, garbage, a frame that fails its CRC) returns None here,
+and the caller gives the whole datagram to pymavlink's robust byte parser, so malformed input is
+judged and counted exactly as pymavlink judges it.
+
+Encoding: :func:`pack_payload` frames a payload packed by a message class's ``unpacker`` as
+pymavlink's ``msg.pack(mav)`` would (trailing zeros stripped, header, CRC) and returns the frame
+and the message object pymavlink's pack leaves behind, for the log.
 """
 from __future__ import annotations
+
+import operator
+import struct
+from typing import Callable
 
 import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_plain_v2", "frame_crc", "crc_ok"]
+__all__ = ["split_plain_v2", "decode_plain_v2", "frame_crc", "crc_ok", "PlainV2Codec", "codec",
+           "pack_payload"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
 _V2_OVERHEAD = mavlink2.HEADER_LEN_V2 + 2
+_HEADER_LEN = mavlink2.HEADER_LEN_V2
+_MAGIC = mavlink2.PROTOCOL_MARKER_V2
+_CRC = struct.Struct("<H")
+_Header = mavlink2.MAVLink_header
+_new = object.__new__
 
 
 def split_plain_v2(data: bytes) -> list[bytes] | None:
@@ -27,7 +46,7 @@ def split_plain_v2(data: bytes) -> list[bytes] | None:
     frames = []
     i, n = 0, len(data)
     while i < n:
-        if n - i < _V2_OVERHEAD or data[i] != mavlink2.PROTOCOL_MARKER_V2 or data[i + 2]:
+        if n - i < _V2_OVERHEAD or data[i] != _MAGIC or data[i + 2]:
             return None
         end = i + data[i + 1] + _V2_OVERHEAD
         if end > n:
@@ -37,17 +56,158 @@ def split_plain_v2(data: bytes) -> list[bytes] | None:
     return frames
 
 
+def _field_values(cls: type) -> Callable[[tuple], tuple | list]:
+    """A function from ``cls.unpacker.unpack``'s tuple (wire order, arrays flat) to the field
+    values in ``cls.fieldnames`` order, as ``MAVLink.decode`` arranges them: arrays as lists
+    (char arrays stay one ``bytes``), strings stripped of trailing NULs."""
+    orders, lengths = cls.orders, cls.lengths
+    if sum(lengths) == len(lengths) and "char" not in cls.fieldtypes:
+        if len(orders) == 1:
+            only = orders[0]
+            return lambda t: (t[only],)
+        return operator.itemgetter(*orders)
+    plan = [(sum(lengths[:order]), lengths[order]) for order in orders]
+
+    def values(t: tuple) -> list:
+        out = []
+        for tip, n in plan:
+            v = t[tip]
+            if type(v) is bytes:
+                v = v.rstrip(b"\0")
+            elif n != 1:
+                v = list(t[tip:tip + n])
+            out.append(v)
+        return out
+    return values
+
+
+class PlainV2Codec:
+    """Decoding and framing of one message class's plain MAVLink 2 frames (see the module
+    docstring). Messages with char fields are built by their constructor (it derives private
+    attributes from the strings); the others from a copy of the attribute dict that
+    ``MAVLink.decode`` gives a message of the class (taken from pymavlink itself, once), with
+    the fields, header, buffers and CRC filled in."""
+
+    __slots__ = ("cls", "msg_id", "size", "unpack_from", "unpack", "extra", "values",
+                 "fieldnames", "template", "by_constructor")
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+        self.msg_id = cls.id
+        self.size = cls.unpacker.size
+        self.unpack_from = cls.unpacker.unpack_from
+        self.unpack = cls.unpacker.unpack
+        self.extra = bytes((cls.crc_extra,))
+        self.values = _field_values(cls)
+        self.fieldnames = tuple(cls.fieldnames)
+        self.by_constructor = "char" in cls.fieldtypes
+        self.template = None if self.by_constructor else dict(vars(self._reference()))
+
+    def _reference(self) -> mavlink2.MAVLink_message:
+        """A zero-payload frame of the class decoded by pymavlink (its attributes, in order)."""
+        head = bytes((_MAGIC, self.size, 0, 0, 0, 0, 0, self.msg_id & 0xFF,
+                      self.msg_id >> 8 & 0xFF, self.msg_id >> 16))
+        payload = bytes(self.size)
+        frame = head + payload + _CRC.pack(frame_crc(head[1:] + payload, self.extra[0]))
+        return mavlink2.MAVLink(None).decode(bytearray(frame))
+
+    def decode(self, frame: bytes) -> mavlink2.MAVLink_message | None:
+        """The message of one plain MAVLink 2 frame of this class (as ``MAVLink.decode(
+        bytearray(frame))`` gives it), or None when its CRC is wrong."""
+        end = len(frame) - 2
+        crc = frame[end] | frame[end + 1] << 8
+        if mcrf4xx(self.extra, mcrf4xx(memoryview(frame)[1:end], 0xFFFF)) != crc:
+            return None
+        if end - _HEADER_LEN >= self.size:
+            t = self.unpack_from(frame, _HEADER_LEN)
+        else:   # MAVLink 2 senders strip trailing zeros: put them back
+            t = self.unpack(frame[_HEADER_LEN:end] + bytes(self.size - end + _HEADER_LEN))
+        msgbuf = bytearray(frame)
+        return self._message(self.values(t), msgbuf, msgbuf[6:end], crc, frame[1], frame[4],
+                             frame[5], frame[6])
+
+    def _message(self, values, msgbuf: bytearray, payload, crc: int, mlen: int, seq: int,
+                 system: int, component: int) -> mavlink2.MAVLink_message:
+        header = _new(_Header)
+        header.__dict__ = {"mlen": mlen, "seq": seq, "srcSystem": system,
+                           "srcComponent": component, "msgId": self.msg_id,
+                           "incompat_flags": 0, "compat_flags": 0}
+        if self.by_constructor:
+            m = self.cls(*values)
+            m._signed = False
+            m._msgbuf, m._payload, m._crc, m._header = msgbuf, payload, crc, header
+            return m
+        d = self.template.copy()
+        d.update(zip(self.fieldnames, values))
+        d["_header"], d["_payload"], d["_msgbuf"], d["_crc"] = header, payload, msgbuf, crc
+        m = _new(self.cls)
+        m.__dict__ = d
+        return m
+
+    def pack(self, mav: mavlink2.MAVLink, payload: bytes, values) -> tuple[bytes, mavlink2.MAVLink_message]:
+        """(frame, message) of a payload packed by the class's ``unpacker`` (all of it, wire
+        order) whose field values are ``values`` (``cls.fieldnames`` order): byte for byte and
+        attribute for attribute what ``pack(mav, cls(*values))`` of ``companion.link.wire``
+        gives, and like it advances ``mav``'s sequence number and counters. Unsigned ``mav``
+        only."""
+        if mav.signing.sign_outgoing:
+            raise ValueError("PlainV2Codec.pack does not sign: use pymavlink's pack")
+        payload = payload.rstrip(b"\0") or payload[:1]
+        seq, plen, msg_id = mav.seq, len(payload), self.msg_id
+        msgbuf = bytearray((_MAGIC, plen, 0, 0, seq, mav.srcSystem, mav.srcComponent,
+                            msg_id & 0xFF, msg_id >> 8 & 0xFF, msg_id >> 16))
+        msgbuf += payload
+        crc = mcrf4xx(self.extra, mcrf4xx(memoryview(msgbuf)[1:], 0xFFFF))
+        msgbuf += _CRC.pack(crc)
+        frame = bytes(msgbuf)
+        mav.seq = (seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(frame)
+        return frame, self._message(values, msgbuf, payload, crc, plen, seq, mav.srcSystem,
+                                    mav.srcComponent)
+
+
+_CODECS: dict[int, PlainV2Codec | None] = {}
+
+
+def codec(msg_id: int) -> PlainV2Codec | None:
+    """The (cached) codec of a message id of the dialect; None for an unknown id."""
+    try:
+        return _CODECS[msg_id]
+    except KeyError:
+        cls = mavlink2.mavlink_map.get(msg_id)
+        found = _CODECS[msg_id] = None if cls is None else PlainV2Codec(cls)
+        return found
+
+
+def pack_payload(mav: mavlink2.MAVLink, cls: type, payload: bytes,
+                 values) -> tuple[bytes, mavlink2.MAVLink_message]:
+    """:meth:`PlainV2Codec.pack` of ``cls``'s codec."""
+    return codec(cls.id).pack(mav, payload, values)
+
+
 def decode_plain_v2(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink_message] | None:
-    """The messages of a datagram of plain MAVLink 2 frames, each decoded by ``mav.decode``
-    (frames of unknown ids come back as pymavlink's ``MAVLink_unknown``); None when the
-    datagram is anything else or a frame fails to decode (let the byte parser judge it)."""
+    """The messages of a datagram of plain MAVLink 2 frames, as ``mav.decode`` gives them
+    (known ids by their :class:`PlainV2Codec`, unknown ones by ``mav.decode``, which returns
+    pymavlink's ``MAVLink_unknown``); None when the datagram is anything else or a frame fails
+    to decode (let the byte parser judge it)."""
     frames = split_plain_v2(data)
     if frames is None:
         return None
-    try:
-        msgs = [mav.decode(bytearray(frame)) for frame in frames]
-    except Exception:  # noqa: BLE001 - bad CRC etc.: the byte parser classifies it
-        return None
+    msgs = []
+    for frame in frames:
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        found = _CODECS.get(msg_id) or codec(msg_id)
+        try:
+            if found is None or mavlink2.MAVLINK_IGNORE_CRC:
+                msg = mav.decode(bytearray(frame))
+            else:
+                msg = found.decode(frame)
+        except Exception:  # noqa: BLE001 - bad CRC etc.: the byte parser classifies it
+            return None
+        if msg is None:   # bad CRC
+            return None
+        msgs.append(msg)
     mav.total_bytes_received += len(data)
     mav.total_packets_received += len(msgs)
     return msgs
