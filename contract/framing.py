@@ -27,7 +27,7 @@ import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_plain_v2", "frame_crc", "crc_ok", "PlainV2Codec", "codec",
+__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc", "crc_ok", "PlainV2Codec", "codec",
            "pack_payload"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
@@ -88,7 +88,7 @@ class PlainV2Codec:
     ``MAVLink.decode`` gives a message of the class (taken from pymavlink itself, once), with
     the fields, header, buffers and CRC filled in."""
 
-    __slots__ = ("cls", "msg_id", "size", "unpack_from", "unpack", "extra", "values",
+    __slots__ = ("cls", "msg_id", "size", "unpack_from", "pad", "extra", "values",
                  "fieldnames", "template", "by_constructor")
 
     def __init__(self, cls: type) -> None:
@@ -96,7 +96,7 @@ class PlainV2Codec:
         self.msg_id = cls.id
         self.size = cls.unpacker.size
         self.unpack_from = cls.unpacker.unpack_from
-        self.unpack = cls.unpacker.unpack
+        self.pad = bytes(self.size)
         self.extra = bytes((cls.crc_extra,))
         self.values = _field_values(cls)
         self.fieldnames = tuple(cls.fieldnames)
@@ -116,32 +116,29 @@ class PlainV2Codec:
         bytearray(frame))`` gives it), or None when its CRC is wrong."""
         end = len(frame) - 2
         crc = frame[end] | frame[end + 1] << 8
-        if mcrf4xx(self.extra, mcrf4xx(memoryview(frame)[1:end], 0xFFFF)) != crc:
+        if mcrf4xx(frame[1:end] + self.extra, 0xFFFF) != crc:
             return None
         if end - _HEADER_LEN >= self.size:
             t = self.unpack_from(frame, _HEADER_LEN)
-        else:   # MAVLink 2 senders strip trailing zeros: put them back
-            t = self.unpack(frame[_HEADER_LEN:end] + bytes(self.size - end + _HEADER_LEN))
+        else:   # MAVLink 2 senders strip trailing zeros: put them back (the CRC bytes and
+            t = self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)   # then zeros follow)
         msgbuf = bytearray(frame)
         return self._message(self.values(t), msgbuf, msgbuf[6:end], crc, frame[1], frame[4],
                              frame[5], frame[6])
 
     def _message(self, values, msgbuf: bytearray, payload, crc: int, mlen: int, seq: int,
                  system: int, component: int) -> mavlink2.MAVLink_message:
-        header = _new(_Header)
-        header.__dict__ = {"mlen": mlen, "seq": seq, "srcSystem": system,
-                           "srcComponent": component, "msgId": self.msg_id,
-                           "incompat_flags": 0, "compat_flags": 0}
+        header = _Header(self.msg_id, 0, 0, mlen, seq, system, component)
         if self.by_constructor:
             m = self.cls(*values)
             m._signed = False
             m._msgbuf, m._payload, m._crc, m._header = msgbuf, payload, crc, header
             return m
-        d = self.template.copy()
+        m = _new(self.cls)
+        d = m.__dict__
+        d.update(self.template)
         d.update(zip(self.fieldnames, values))
         d["_header"], d["_payload"], d["_msgbuf"], d["_crc"] = header, payload, msgbuf, crc
-        m = _new(self.cls)
-        m.__dict__ = d
         return m
 
     def pack(self, mav: mavlink2.MAVLink, payload: bytes, values) -> tuple[bytes, mavlink2.MAVLink_message]:
@@ -157,7 +154,7 @@ class PlainV2Codec:
         msgbuf = bytearray((_MAGIC, plen, 0, 0, seq, mav.srcSystem, mav.srcComponent,
                             msg_id & 0xFF, msg_id >> 8 & 0xFF, msg_id >> 16))
         msgbuf += payload
-        crc = mcrf4xx(self.extra, mcrf4xx(memoryview(msgbuf)[1:], 0xFFFF))
+        crc = mcrf4xx(bytes(msgbuf[1:]) + self.extra, 0xFFFF)
         msgbuf += _CRC.pack(crc)
         frame = bytes(msgbuf)
         mav.seq = (seq + 1) % 256
@@ -186,15 +183,16 @@ def pack_payload(mav: mavlink2.MAVLink, cls: type, payload: bytes,
     return codec(cls.id).pack(mav, payload, values)
 
 
-def decode_plain_v2(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink_message] | None:
-    """The messages of a datagram of plain MAVLink 2 frames, as ``mav.decode`` gives them
-    (known ids by their :class:`PlainV2Codec`, unknown ones by ``mav.decode``, which returns
-    pymavlink's ``MAVLink_unknown``); None when the datagram is anything else or a frame fails
-    to decode (let the byte parser judge it)."""
+def decode_frames_v2(mav: mavlink2.MAVLink,
+                     data: bytes) -> list[tuple[bytes, mavlink2.MAVLink_message]] | None:
+    """(frame bytes, message) of each frame of a datagram of plain MAVLink 2 frames, the
+    messages as ``mav.decode`` gives them (known ids by their :class:`PlainV2Codec`, unknown ones
+    by ``mav.decode``, which returns pymavlink's ``MAVLink_unknown``); None when the datagram is
+    anything else or a frame fails to decode (let the byte parser judge it)."""
     frames = split_plain_v2(data)
     if frames is None:
         return None
-    msgs = []
+    out = []
     for frame in frames:
         msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
         found = _CODECS.get(msg_id) or codec(msg_id)
@@ -207,10 +205,16 @@ def decode_plain_v2(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink
             return None
         if msg is None:   # bad CRC
             return None
-        msgs.append(msg)
+        out.append((frame, msg))
     mav.total_bytes_received += len(data)
-    mav.total_packets_received += len(msgs)
-    return msgs
+    mav.total_packets_received += len(out)
+    return out
+
+
+def decode_plain_v2(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink_message] | None:
+    """The messages of :func:`decode_frames_v2`."""
+    pairs = decode_frames_v2(mav, data)
+    return None if pairs is None else [msg for _, msg in pairs]
 
 
 def frame_crc(body: bytes, crc_extra: int) -> int:

@@ -16,7 +16,7 @@ import socket
 from collections import Counter
 from typing import NamedTuple
 
-from contract.framing import decode_plain_v2
+from contract.framing import decode_frames_v2
 from contract.mavlink import DEFAULT_GCS_PORT, LOOPBACK
 from companion.link.wire import Message, make_mav, mavlink2
 
@@ -25,6 +25,7 @@ MAX_DATAGRAM = 65535
 #: per-sender parser states kept (oldest dropped first) and remotes learned besides the default
 MAX_PARSERS = 64
 MAX_LEARNED_REMOTES = 8
+_Unknown = mavlink2.MAVLink_unknown
 
 
 class Received(NamedTuple):
@@ -70,11 +71,19 @@ class Parser:
             if self._key is not None:
                 from companion.link.signing import setup_signing
                 setup_signing(mav, self._key, sign_outgoing=False)
-        self.counters["datagrams"] += 1
-        self.counters["bytes"] += len(data)
-        msgs = decode_plain_v2(mav, data) if self._key is None else None
-        if msgs is None:
-            msgs = self._parse_bytes(mav, data)
+        counters = self.counters
+        counters["datagrams"] += 1
+        counters["bytes"] += len(data)
+        pairs = decode_frames_v2(mav, data) if self._key is None else None
+        if pairs is not None:   # the common case: whole plain frames, no BAD_DATA possible
+            out = [Received(bytes(frame), msg, addr) for frame, msg in pairs
+                   if type(msg) is not _Unknown]
+            if out:
+                counters["messages"] += len(out)
+            if len(out) != len(pairs):
+                counters["unknown_ids"] += len(pairs) - len(out)
+            return out
+        msgs = self._parse_bytes(mav, data)
         out = []
         for msg in msgs:
             kind = msg.get_type()
