@@ -61,6 +61,7 @@ MAX_SIM_US = 10**15
 _ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
 _ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
 _UNUSED_CONTROLS = [0.0] * 12
+_BRIDGE_COMPONENTS = (contract.COMP_SENSORS, contract.COMP_TRUTH)
 EVENT_SCHEMA = {"type": "object", "properties": {"event": {"type": "string"}},
                 "required": ["event"], "additionalProperties": True}
 
@@ -143,41 +144,46 @@ class Core:
     # -- the entry point -----------------------------------------------------------------
     def handle(self, raw: bytes, msg: Any, peer: str) -> Outbound:
         """Process one inbound frame (exact bytes ``raw``, decoded ``msg``) from ``peer``."""
-        if peer == "bridge" and (msg.get_srcSystem() != contract.SYSTEM_ID or msg.get_srcComponent()
-                                 not in (contract.COMP_SENSORS, contract.COMP_TRUTH)):
-            self.counters["bridge_wrong_source"] += 1    # not the bridge's identity: ignored
-            return []
-        if msg.get_type() == "HIL_SENSOR" and peer == "bridge":
-            if not 0 <= int(msg.time_usec) <= MAX_SIM_US:
-                self.counters["bridge_bad_time"] += 1    # logged at the current time, ignored
-                self._log_mavlink("in", raw, msg, peer)
+        kind = msg.get_type()
+        if peer == "bridge":
+            if msg.get_srcSystem() != contract.SYSTEM_ID \
+                    or msg.get_srcComponent() not in _BRIDGE_COMPONENTS:
+                self.counters["bridge_wrong_source"] += 1    # not the bridge's identity: ignored
                 return []
-            self.now_us = max(self.now_us, int(msg.time_usec))
-        self._log_mavlink("in", raw, msg, peer)
+            if kind == "HIL_SENSOR":
+                t_us = int(msg.time_usec)
+                if not 0 <= t_us <= MAX_SIM_US:
+                    self.counters["bridge_bad_time"] += 1    # logged at the current time, ignored
+                    self._log_mavlink("in", raw, msg, peer)
+                    return []
+                if t_us > self.now_us:
+                    self.now_us = t_us
+        if self.log is not None:
+            self.log.mavlink("in", raw, msg, self.now_us * 1000, peer)
         if peer == "gcs":
             out = self._send_gcs(self.link.handle(msg, self.now_us))
             self._log_mission_state()
             self._save_state()
             return out
         try:
-            return self._on_bridge(msg)
+            return self._on_bridge(msg, kind)
         except (ArithmeticError, ValueError) as exc:
             # implausible sensor values must not stop the vehicle, nor the lockstep: a new frame
             # is still answered once, with the last command held
             self.counters["bridge_bad_values"] += 1
             self.counters[f"bridge_bad_values_{type(exc).__name__}"] += 1
-            t_us = int(msg.time_usec) if msg.get_type() == "HIL_SENSOR" else None
+            t_us = int(msg.time_usec) if kind == "HIL_SENSOR" else None
             if t_us is None or t_us == self._frame_us or not self._may_answer():
                 return []
             self._frame_us, self._answer = t_us, None
             return self._answer_frame(t_us)
 
     # -- bridge side ---------------------------------------------------------------------
-    def _on_bridge(self, msg: Any) -> Outbound:
+    def _on_bridge(self, msg: Any, kind: str) -> Outbound:
         if msg.get_srcComponent() == contract.COMP_TRUTH:
             self._log_truth(msg)
             return []
-        kind = self.meas.update(msg)
+        kind = self.meas.update(msg, kind)
         if kind is None:
             self.counters["bridge_ignored"] += 1
             return []
@@ -223,9 +229,11 @@ class Core:
         self._answer, msg = _ANSWER.pack(
             self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
             (t_us, controls, mode, contract.LOCKSTEP_FLAG))
-        self._log_mavlink("out", self._answer, msg, "bridge")
+        if self.log is not None:
+            self.log.mavlink("out", self._answer, msg, self.now_us * 1000, "bridge")
         out: Outbound = [("bridge", self._answer)]
-        return out + self._send_gcs(self.link.tick(t_us))
+        gcs = self.link.tick(t_us)
+        return out + self._send_gcs(gcs) if gcs else out
 
     # -- one control step ----------------------------------------------------------------
     def _guarded_control_step(self, t_us: int) -> None:

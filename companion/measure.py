@@ -53,9 +53,11 @@ class Measurements:
         """True once there is a sensor frame, an attitude and a GPS fix (enough to fly)."""
         return self.time_us >= 0 and self.attitude is not None and self.gps is not None
 
-    def update(self, msg) -> str | None:
-        """Take one decoded bridge message; returns its type if it was a measurement, else None."""
-        kind = msg.get_type()
+    def update(self, msg, kind: str | None = None) -> str | None:
+        """Take one decoded bridge message (of type ``kind``, if the caller knows it); returns
+        its type if it was a measurement, else None."""
+        if kind is None:
+            kind = msg.get_type()
         handler = _HANDLERS.get(kind)
         if handler is None:
             return None

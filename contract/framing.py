@@ -34,6 +34,7 @@ __all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc",
 _V2_OVERHEAD = mavlink2.HEADER_LEN_V2 + 2
 _HEADER_LEN = mavlink2.HEADER_LEN_V2
 _MAGIC = mavlink2.PROTOCOL_MARKER_V2
+_MAGIC_BYTE = bytes((_MAGIC,))
 _CRC = struct.Struct("<H")
 _Header = mavlink2.MAVLink_header
 _new = object.__new__
@@ -67,6 +68,10 @@ def _field_values(cls: type) -> Callable[[tuple], tuple | list]:
             return lambda t: (t[only],)
         return operator.itemgetter(*orders)
     plan = [(sum(lengths[:order]), lengths[order]) for order in orders]
+    if "char" not in cls.fieldtypes:   # numeric arrays only: one expression of the tuple
+        items = ", ".join(f"t[{tip}]" if n == 1 else f"list(t[{tip}:{tip + n}])"
+                          for tip, n in plan)
+        return eval(f"lambda t: ({items},)")  # noqa: S307 - built from integers only
 
     def values(t: tuple) -> list:
         out = []
@@ -151,17 +156,16 @@ class PlainV2Codec:
             raise ValueError("PlainV2Codec.pack does not sign: use pymavlink's pack")
         payload = payload.rstrip(b"\0") or payload[:1]
         seq, plen, msg_id = mav.seq, len(payload), self.msg_id
-        msgbuf = bytearray((_MAGIC, plen, 0, 0, seq, mav.srcSystem, mav.srcComponent,
-                            msg_id & 0xFF, msg_id >> 8 & 0xFF, msg_id >> 16))
-        msgbuf += payload
-        crc = mcrf4xx(bytes(msgbuf[1:]) + self.extra, 0xFFFF)
-        msgbuf += _CRC.pack(crc)
-        frame = bytes(msgbuf)
+        system, component = mav.srcSystem, mav.srcComponent
+        body = bytes((plen, 0, 0, seq, system, component, msg_id & 0xFF, msg_id >> 8 & 0xFF,
+                      msg_id >> 16)) + payload
+        crc = mcrf4xx(body + self.extra, 0xFFFF)
+        frame = _MAGIC_BYTE + body + _CRC.pack(crc)
         mav.seq = (seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(frame)
-        return frame, self._message(values, msgbuf, payload, crc, plen, seq, mav.srcSystem,
-                                    mav.srcComponent)
+        return frame, self._message(values, bytearray(frame), payload, crc, plen, seq, system,
+                                    component)
 
 
 _CODECS: dict[int, PlainV2Codec | None] = {}
