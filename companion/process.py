@@ -101,12 +101,16 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
                 last_write = time.monotonic()
             continue
         for ep in ready:
-            peer = "bridge" if ep is bridge_ep else "gcs"
+            from_bridge = ep is bridge_ep
+            peer = "bridge" if from_bridge else "gcs"
             for received in ep.receive():
                 inbound += 1
-                back = watch.frame(time.monotonic()) if ep is bridge_ep and \
-                    received.msg.get_type() == "HIL_SENSOR" else []
-                for to, frame in back + core.handle(received.raw, received.msg, peer):
+                msg = received.msg
+                if from_bridge and msg.get_type() == "HIL_SENSOR":
+                    for to, frame in watch.frame(time.monotonic()):
+                        endpoints[to].send(frame)
+                        outbound += 1
+                for to, frame in core.handle(received.raw, msg, peer):
                     endpoints[to].send(frame)
                     outbound += 1
                 if drain is not None:

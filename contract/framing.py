@@ -197,11 +197,12 @@ def decode_frames_v2(mav: mavlink2.MAVLink,
     if frames is None:
         return None
     out = []
+    generic = mavlink2.MAVLINK_IGNORE_CRC    # pymavlink told to accept bad CRCs: let it decode
     for frame in frames:
         msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
         found = _CODECS.get(msg_id) or codec(msg_id)
         try:
-            if found is None or mavlink2.MAVLINK_IGNORE_CRC:
+            if found is None or generic:
                 msg = mav.decode(bytearray(frame))
             else:
                 msg = found.decode(frame)

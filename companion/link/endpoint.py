@@ -136,12 +136,16 @@ class UdpEndpoint:
         self.learned: list[Address] = []
         self.parser = Parser(signing_key)
         self.counters = self.parser.counters
+        self._remotes = self._all_remotes()   # what send() sends to, rebuilt when one is learnt
 
     @property
     def remotes(self) -> list[Address]:
         """Where :meth:`send` sends: the default remote, then the learned ones."""
-        first = [self.default_remote] if self.default_remote is not None else []
-        return first + [a for a in self.learned if a != self.default_remote]
+        return list(self._remotes)
+
+    def _all_remotes(self) -> tuple[Address, ...]:
+        first = (self.default_remote,) if self.default_remote is not None else ()
+        return first + tuple(a for a in self.learned if a != self.default_remote)
 
     def _learn(self, addr: Address) -> None:
         """Remember a sender of valid MAVLink (garbage does not earn telemetry)."""
@@ -151,6 +155,7 @@ class UdpEndpoint:
             self.learned.pop(0)
             self.counters["remotes_dropped"] += 1
         self.learned.append(addr)
+        self._remotes = self._all_remotes()
 
     @property
     def address(self) -> Address:
@@ -178,7 +183,7 @@ class UdpEndpoint:
 
     def send(self, data: bytes) -> None:
         """Send one frame to every known remote; errors are counted, not raised."""
-        for addr in self.remotes:
+        for addr in self._remotes:
             try:
                 self.sock.sendto(data, addr)
                 self.counters["frames_sent"] += 1
