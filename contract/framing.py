@@ -129,11 +129,11 @@ class PlainV2Codec:
             t = self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)   # then zeros follow)
         msgbuf = bytearray(frame)
         return self._message(self.values(t), msgbuf, msgbuf[6:end], crc, frame[1], frame[4],
-                             frame[5], frame[6])
+                             frame[5], frame[6], frame[3])
 
     def _message(self, values, msgbuf: bytearray, payload, crc: int, mlen: int, seq: int,
-                 system: int, component: int) -> mavlink2.MAVLink_message:
-        header = _Header(self.msg_id, 0, 0, mlen, seq, system, component)
+                 system: int, component: int, compat_flags: int = 0) -> mavlink2.MAVLink_message:
+        header = _Header(self.msg_id, 0, compat_flags, mlen, seq, system, component)
         if self.by_constructor:
             m = self.cls(*values)
             m._signed = False

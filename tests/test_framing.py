@@ -35,8 +35,9 @@ def state(msg) -> tuple:
     return type(msg), repr(items)
 
 
-def frame_of(cls, payload: bytes, seq: int, system: int, component: int) -> bytes:
-    head = bytes((253, len(payload), 0, 0, seq, system, component, cls.id & 0xFF,
+def frame_of(cls, payload: bytes, seq: int, system: int, component: int,
+             compat_flags: int = 0) -> bytes:
+    head = bytes((253, len(payload), 0, compat_flags, seq, system, component, cls.id & 0xFF,
                   cls.id >> 8 & 0xFF, cls.id >> 16))
     return head + payload + struct.pack("<H", frame_crc(head[1:] + payload, cls.crc_extra))
 
@@ -61,8 +62,8 @@ def test_decode_equals_pymavlink(cls) -> None:
     reference = M.MAVLink(None)
     lean = codec(cls.id)
     for payload in random_payloads(rng, cls, 60 if cls.msgname in HOT else 12):
-        seq, system, component = (int(x) for x in rng.integers(0, 256, 3))
-        frame = frame_of(cls, payload, seq, system, component)
+        seq, system, component, compat = (int(x) for x in rng.integers(0, 256, 4))
+        frame = frame_of(cls, payload, seq, system, component, compat if compat < 64 else 0)
         try:
             expected = reference.decode(bytearray(frame))
         except M.MAVError:     # e.g. a constructor refusing the values: the lean path too
