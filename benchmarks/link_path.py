@@ -33,7 +33,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.append(str(Path(__file__).resolve().parents[1]))   # after PYTHONPATH: --loop-only may time another tree
+# appended, not inserted: with --loop-only, PYTHONPATH may name another tree to time
+sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 from companion.link.wire import make_mav, pack  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
@@ -131,7 +132,7 @@ def main() -> int:
     ap.add_argument("--loop-only", action="store_true", help="only the --loop timing")
     args = ap.parse_args()
     if not args.loop_only:
-        table(calls, rounds)
+        table(args.calls, args.rounds)
     if args.loop > 0:
         rounds = max(1, args.rounds // 2)
         print(f"\ncompanion per-frame path over {args.loop:.0f} s of the loop's datagrams, CPU ms "

@@ -3,19 +3,20 @@
 A datagram from the bridge or a GCS is almost always nothing but whole, unsigned MAVLink 2
 frames. Such a datagram is cut by the frames' length bytes and each frame decoded on its own,
 skipping the byte parser's per-byte bookkeeping. A frame of a known message id is decoded by
-:class:`PlainV2Codec`: the CRC checked with fastcrc (:func:`crc_ok`), the payload unpacked by the
-pymavlink message class's own ``unpacker`` (zero-extended when a MAVLink 2 sender truncated it),
-and the message object filled in without pymavlink's generic ``MAVLink.decode`` (which builds
-lists, slices and checks per call); the object is the one ``MAVLink.decode`` makes: same class,
-fields, header, ``msgbuf``, payload and CRC (``tests/test_framing.py`` proves it over random
-payloads of every message type). Unknown ids go to ``MAVLink.decode`` (``MAVLink_unknown``).
+:class:`PlainV2Codec`: the CRC checked with fastcrc as :func:`crc_ok` checks it, the payload
+unpacked by the pymavlink message class's own ``unpacker`` (zero-extended when a MAVLink 2
+sender truncated it), and the message object filled in without pymavlink's generic
+``MAVLink.decode`` (which builds lists, slices and checks per call); the object is the one
+``MAVLink.decode`` makes: same class, fields, header, ``msgbuf``, payload and CRC
+(``tests/test_framing.py`` proves it over random payloads of every message type). Unknown ids go
+to ``MAVLink.decode`` (``MAVLink_unknown``).
 Anything else (signed frames, MAVLink 1, garbage, a frame that fails its CRC) returns None here,
 and the caller gives the whole datagram to pymavlink's robust byte parser, so malformed input is
 judged and counted exactly as pymavlink judges it.
 
-Encoding: :func:`pack_payload` frames a payload packed by a message class's ``unpacker`` as
+Encoding: :meth:`PlainV2Codec.pack` frames a payload packed by a message class's ``unpacker`` as
 pymavlink's ``msg.pack(mav)`` would (trailing zeros stripped, header, CRC) and returns the frame
-and the message object pymavlink's pack leaves behind, for the log.
+and the message object pymavlink's encode + pack leaves behind, for the log.
 """
 from __future__ import annotations
 
@@ -27,8 +28,8 @@ import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc", "crc_ok", "PlainV2Codec", "codec",
-           "pack_payload"]
+__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc", "crc_ok",
+           "PlainV2Codec", "codec"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
 _V2_OVERHEAD = mavlink2.HEADER_LEN_V2 + 2
@@ -125,8 +126,8 @@ class PlainV2Codec:
             return None
         if end - _HEADER_LEN >= self.size:
             t = self.unpack_from(frame, _HEADER_LEN)
-        else:   # MAVLink 2 senders strip trailing zeros: put them back (the CRC bytes and
-            t = self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)   # then zeros follow)
+        else:   # MAVLink 2 senders strip trailing zeros: put them back
+            t = self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)
         msgbuf = bytearray(frame)
         return self._message(self.values(t), msgbuf, msgbuf[6:end], crc, frame[1], frame[4],
                              frame[5], frame[6], frame[3])
@@ -146,7 +147,8 @@ class PlainV2Codec:
         d["_header"], d["_payload"], d["_msgbuf"], d["_crc"] = header, payload, msgbuf, crc
         return m
 
-    def pack(self, mav: mavlink2.MAVLink, payload: bytes, values) -> tuple[bytes, mavlink2.MAVLink_message]:
+    def pack(self, mav: mavlink2.MAVLink, payload: bytes,
+             values) -> tuple[bytes, mavlink2.MAVLink_message]:
         """(frame, message) of a payload packed by the class's ``unpacker`` (all of it, wire
         order) whose field values are ``values`` (``cls.fieldnames`` order): byte for byte and
         attribute for attribute what ``pack(mav, cls(*values))`` of ``companion.link.wire``
@@ -179,12 +181,6 @@ def codec(msg_id: int) -> PlainV2Codec | None:
         cls = mavlink2.mavlink_map.get(msg_id)
         found = _CODECS[msg_id] = None if cls is None else PlainV2Codec(cls)
         return found
-
-
-def pack_payload(mav: mavlink2.MAVLink, cls: type, payload: bytes,
-                 values) -> tuple[bytes, mavlink2.MAVLink_message]:
-    """:meth:`PlainV2Codec.pack` of ``cls``'s codec."""
-    return codec(cls.id).pack(mav, payload, values)
 
 
 def decode_frames_v2(mav: mavlink2.MAVLink,
