@@ -310,7 +310,10 @@ class Axis:
         self.u_trim = u_trim
         self.u_lo = np.asarray(mpc.u_min, dtype=float)
         self.u_hi = np.asarray(mpc.u_max, dtype=float)
-        self._last = np.zeros_like(u_trim)
+        #: plain-float copies for the step's clip (inputs as deviations from trim)
+        self._u_trim, self._u_lo, self._u_hi = (list(map(float, a)) for a in (u_trim, self.u_lo,
+                                                                              self.u_hi))
+        self._last = [0.0] * len(self._u_trim)     # the last good deviation, held on a failure
         self._hint = -1
         self._zero_theta = np.zeros(mpc.n_theta)
         self._zero_z = np.zeros(solution.n_z)
@@ -336,14 +339,17 @@ class Axis:
         self._hint = -1
         return True
 
-    def step(self, x: np.ndarray, d: np.ndarray) -> AxisResult:
-        """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs.
+    def step(self, x, d) -> AxisResult:
+        """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs."""
+        return self.step_theta(np.concatenate((x, d)))
+
+    def step_theta(self, theta: np.ndarray) -> AxisResult:
+        """:meth:`step` on the parameter theta = [x; d] (float array, owned by the result).
 
         Kept lean (the law itself takes ~2 us, docs/mpqp.md): finiteness by one dot product
-        with zeros (NaN exactly when an entry is NaN or infinite), min/max for the clip
-        (what np.clip computes, without its overhead)."""
+        with zeros (NaN exactly when an entry is NaN or infinite), the clip on plain floats
+        (what np.clip computes for finite values, without its overhead)."""
         t0 = time.perf_counter()
-        theta = np.concatenate((x, d))
         finite = math.isfinite(theta.dot(self._zero_theta))
         mpc = self.mpc
         if self.retuned is not None:               # other weights: online, every step
@@ -356,17 +362,17 @@ class Axis:
             elif finite:
                 z = self.law.twin.solve(theta)
         infeasible = z is None or not math.isfinite(z.dot(self._zero_z))
-        du = self._last if infeasible else mpc.first_input(z, theta)
+        du = self._last if infeasible else mpc.first_input(z, theta).tolist()
         slack = 0.0 if infeasible else float(z[-1])
-        clipped_du = np.minimum(np.maximum(du, self.u_lo), self.u_hi)
-        clipped = max(map(abs, (clipped_du - du).tolist())) > 1e-9
+        clipped_du = [min(max(v, lo), hi) for v, lo, hi in zip(du, self._u_lo, self._u_hi)]
+        clipped = max(abs(c - v) for c, v in zip(clipped_du, du)) > 1e-9
         self._last = clipped_du
-        return AxisResult(u=self.u_trim + clipped_du, region=region, fallback=region < 0,
-                          infeasible=infeasible, slack=slack, clipped=clipped,
-                          solve_time_s=time.perf_counter() - t0, theta=theta)
+        return AxisResult(u=np.array([t + c for t, c in zip(self._u_trim, clipped_du)]),
+                          region=region, fallback=region < 0, infeasible=infeasible, slack=slack,
+                          clipped=clipped, solve_time_s=time.perf_counter() - t0, theta=theta)
 
     def reset(self) -> None:
-        self._last = np.zeros_like(self.u_trim)
+        self._last = [0.0] * len(self._u_trim)
         self._hint = -1
 
 
@@ -449,8 +455,9 @@ class Autopilot:
         self.model, self.config, self.lon, self.lat, self.info = model, cfg, lon, lat, info
         self.dt = model.dt
         self._ix = {name: model.states.index(name) for name in STATE_NAMES}
-        self._xi = np.zeros(3)            # xi_u, xi_h, xi_phi
-        self._xi_hi = np.array([cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4]])
+        self._trim_x = [float(model.trim[n]) for n in STATE_NAMES]
+        self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
+        self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
         #: the config the MPC_* multipliers scale (the build's ``cfg`` is it scaled at load)
         self.base = cfg
@@ -494,12 +501,12 @@ class Autopilot:
 
     def reset(self) -> None:
         """Forget the integrators and the last inputs (a new flight or a mode change)."""
-        self._xi[:] = 0.0
+        self._xi = [0.0, 0.0, 0.0]
         self.lon.reset()
         self.lat.reset()
 
     # -- one control step -----------------------------------------------------------------------
-    def bank_reference(self, state: np.ndarray, ref: Setpoint, airspeed: float) -> float:
+    def bank_reference(self, state, ref: Setpoint, airspeed: float) -> float:
         """phi_ref, rad: the setpoint's bank, or the coordinated turn towards ``ref.heading``
         with heading rate k_psi (psi_ref - psi) = g tan(phi) / V (V the airspeed, m/s)."""
         if ref.bank is not None:
@@ -511,49 +518,59 @@ class Autopilot:
             phi = 0.0
         if not math.isfinite(phi):
             phi = 0.0
-        return float(np.clip(phi, -self.config.bank_limit, self.config.bank_limit))
+        limit = self.config.bank_limit
+        return max(-limit, min(limit, phi))
 
     def step(self, state, ref: Setpoint, wind_body=None, airspeed: float | None = None) -> Command:
-        """One 20 Hz step (``model.dt``): see the module docstring for the arguments."""
-        x = np.asarray(state, dtype=float).reshape(len(STATE_NAMES))
-        x = np.where(np.isfinite(x), x, [self.model.trim[n] for n in STATE_NAMES])
-        wind = self._wind(x, wind_body, airspeed)
-        lon_x, lon_d, lat_x, lat_d = self._mpc_states(x, ref, wind)
-        lon = self.lon.step(lon_x, lon_d)
-        lat = self.lat.step(lat_x, lat_d)
-        self._integrate(lon_x, lat_x, lon_d, lat_d)
-        self._count(lon, lat)
-        inputs = dict(zip(LON_INPUTS, lon.u)) | dict(zip(LAT_INPUTS, lat.u))
-        return Command(controls=self.to_contract(inputs), inputs=inputs, lon=lon, lat=lat,
-                       bank_ref=float(lat_d[0]))
+        """One 20 Hz step (``model.dt``): see the module docstring for the arguments.
 
-    def _wind(self, x, wind_body, airspeed) -> np.ndarray:
+        The glue around the two explicit laws runs on plain floats (the arrays here have 3 to
+        10 entries, where a numpy call costs more than the arithmetic)."""
+        x = np.asarray(state, dtype=float).reshape(len(STATE_NAMES)).tolist()
+        x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
+        wind = self._wind(x, wind_body, airspeed)
+        lon_theta, lat_theta = self._mpc_states(x, ref, wind)
+        lon = self.lon.step_theta(np.array(lon_theta))
+        lat = self.lat.step_theta(np.array(lat_theta))
+        self._integrate(lon_theta, lat_theta)
+        self._count(lon, lat)
+        inputs = dict(zip(LON_INPUTS, lon.u.tolist())) | dict(zip(LAT_INPUTS, lat.u.tolist()))
+        return Command(controls=self.to_contract(inputs), inputs=inputs, lon=lon, lat=lat,
+                       bank_ref=lat_theta[-1])
+
+    def _wind(self, x, wind_body, airspeed) -> list[float]:
         """The body-axis wind the MPCs use, m/s: the estimate when given and ``use_wind``;
         otherwise, with a measured ``airspeed``, only its along-body part u - V cos(alpha_trim)
         (what a pitot tells without a wind estimate); otherwise calm."""
         if wind_body is not None and self.config.use_wind:
-            w = np.asarray(wind_body, dtype=float).reshape(3)
-            return np.where(np.isfinite(w), w, 0.0)
-        wind = np.zeros(3)
+            w = np.asarray(wind_body, dtype=float).reshape(3).tolist()
+            return [v if math.isfinite(v) else 0.0 for v in w]
+        wind = [0.0, 0.0, 0.0]
         if airspeed is not None and math.isfinite(airspeed) and airspeed > 1.0:
             wind[0] = x[self._ix["u"]] - airspeed * math.cos(self.model.trim["alpha"])
         return wind
 
-    def _mpc_states(self, x, ref: Setpoint, wind):
+    def _mpc_states(self, x, ref: Setpoint, wind) -> tuple[list[float], list[float]]:
+        """The parameters theta = [x; d] of the longitudinal and lateral MPCs (module
+        docstring), as float lists; ``x`` the model state (absolute), ``wind`` body axes."""
         t, ix = self.model.trim, self._ix
-        dev = {n: x[ix[n]] - t[n] for n in STATE_NAMES}
-        u_a, v_a, w_a = dev["u"] - wind[0], dev["v"] - wind[1], dev["w"] - wind[2]
+        u_a = (x[ix["u"]] - t["u"]) - wind[0]
+        v_a = (x[ix["v"]] - t["v"]) - wind[1]
+        w_a = (x[ix["w"]] - t["w"]) - wind[2]
         # the airspeed setpoint as a u_a setpoint at the present alpha (trim is in still air)
         ua, wa = t["u"] + u_a, t["w"] + w_a
         cos_alpha = ua / math.hypot(ua, wa) if ua > 1.0 else math.cos(t["alpha"])
         r_u = _finite(ref.airspeed, t["airspeed"]) * cos_alpha - t["u"]
-        e_h = x[ix["h"]] - _finite(ref.altitude, x[ix["h"]])
+        h = x[ix["h"]]
+        e_h = h - _finite(ref.altitude, h)
         s = self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0)
-        lon_x = np.array([u_a, w_a, dev["q"], dev["theta"], e_h, self._xi[0], self._xi[1]])
-        lon_d = np.array([s, r_u])
+        xi = self._xi
+        lon = [u_a, w_a, x[ix["q"]] - t["q"], x[ix["theta"]] - t["theta"], e_h, xi[0], xi[1],
+               s, r_u]
         phi_r = self.bank_reference(x, ref, math.hypot(ua, t["v"] + v_a, wa))
-        lat_x = np.array([v_a, dev["p"], dev["r"], dev["phi"], self._xi[2]])
-        return lon_x, lon_d, lat_x, np.array([phi_r])
+        lat = [v_a, x[ix["p"]] - t["p"], x[ix["r"]] - t["r"], x[ix["phi"]] - t["phi"], xi[2],
+               phi_r]
+        return lon, lat
 
     def _wind_climb_rate(self, x, wind) -> float:
         """The wind's part of the ground climb rate, m/s: the G_a row of h (= sin(theta) wind_u
@@ -562,14 +579,16 @@ class Autopilot:
         phi, theta = x[self._ix["phi"]], x[self._ix["theta"]]
         down = np.array([-math.sin(theta), math.sin(phi) * math.cos(theta),
                          math.cos(phi) * math.cos(theta)])
-        return -float(down @ wind)
+        return -float(down @ np.array(wind))
 
-    def _integrate(self, lon_x, lat_x, lon_d, lat_d) -> None:
-        """Integrators of the tracking errors; conditional (only small errors integrate) and
-        clamped to the explicit box (anti-windup)."""
-        err = np.array([lon_x[0] - lon_d[1], lon_x[4], lat_x[3] - lat_d[0]])
-        self._xi += self.dt * np.where(np.abs(err) < self.config.integrate_within, err, 0.0)
-        np.clip(self._xi, -self._xi_hi, self._xi_hi, out=self._xi)
+    def _integrate(self, lon_theta: list[float], lat_theta: list[float]) -> None:
+        """Integrators of the tracking errors (u_a - r_u, e_h, phi - phi_ref); conditional (only
+        small errors integrate) and clamped to the explicit box (anti-windup)."""
+        err = (lon_theta[0] - lon_theta[8], lon_theta[4], lat_theta[3] - lat_theta[5])
+        dt = self.dt
+        self._xi = [min(max(xi + dt * (e if abs(e) < within else 0.0), -hi), hi)
+                    for xi, e, within, hi in zip(self._xi, err, self.config.integrate_within,
+                                                  self._xi_hi)]
 
     def _count(self, lon: AxisResult, lat: AxisResult) -> None:
         c = self.counters
@@ -582,9 +601,12 @@ class Autopilot:
     def to_contract(self, inputs: dict[str, float]) -> np.ndarray:
         """Model inputs (rad, throttle) -> normalised contract controls (4,), clipped."""
         dmax = self.config.deflection_max
-        c = np.array([inputs[n] if n == "delta_t" else inputs[n] / dmax for n in CONTRACT_ORDER])
-        c = np.where(np.isfinite(c), c, 0.0)
-        return np.clip(c, [-1.0, -1.0, -1.0, 0.0], 1.0)
+        out = []
+        for n in CONTRACT_ORDER:
+            c = inputs[n] if n == "delta_t" else inputs[n] / dmax
+            c = c if math.isfinite(c) else 0.0
+            out.append(min(max(c, 0.0 if n == "delta_t" else -1.0), 1.0))
+        return np.array(out)
 
 
 def _finite(value, default: float) -> float:
