@@ -62,6 +62,8 @@ _ALPHA_LIMITS = (-0.3, 0.5)       # rad; a solved angle of attack outside is cli
 #: GNSS periods predicted one by one in a gap; a longer gap jumps (the covariance then keeps
 #: the widening of these steps): 60 s at 5 Hz, so a wild time stamp cannot stall the loop
 MAX_PREDICTED_STEPS = 300
+#: v.dot(_ZERO3) is NaN exactly when an entry of v is NaN or infinite (one call, no temporaries)
+_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -423,7 +425,7 @@ class WindEstimator:
         self._pending: deque[_Fix] = deque()
         self._t_step: float | None = None        # measurement time of the last step
         self._u_prev = np.zeros(self.model.n_inputs)
-        self._attitude = np.zeros(3)
+        self._attitude = (0.0, 0.0, 0.0)   # the last ATTITUDE sample's (roll, pitch, yaw), rad
         self.diagnostics = _Diagnostics()
         wind, cov = self.model.wind(self._x, self._P, self._attitude)
         self.estimate = WindEstimate(math.nan, wind, cov, "waiting", "", 0.0, 0, 0)
@@ -432,8 +434,9 @@ class WindEstimator:
     def on_pressures(self, t_s: float, diff_pressure_pa: float, abs_pressure_pa: float,
                      temperature_k: float) -> None:
         """A new differential-pressure sample of HIL_SENSOR (Pa, Pa, K)."""
-        vals = (t_s, diff_pressure_pa, abs_pressure_pa, temperature_k)
-        if not all(math.isfinite(v) for v in vals) or abs_pressure_pa <= 0 or temperature_k <= 0:
+        isfinite = math.isfinite
+        if not (isfinite(t_s) and isfinite(diff_pressure_pa) and isfinite(abs_pressure_pa)
+                and isfinite(temperature_k)) or abs_pressure_pa <= 0 or temperature_k <= 0:
             self.diagnostics.rejected += 1
             return
         self.on_airspeed(t_s, true_airspeed(diff_pressure_pa, abs_pressure_pa, temperature_k))
@@ -462,12 +465,14 @@ class WindEstimator:
         """An ATTITUDE sample (rad; ``rates`` p, q, r rad/s, for the roll gate and the thesis
         model). Also processes fixes whose averaging window is complete and predicts through
         dropouts."""
-        vals = (t_s, roll, pitch, yaw)
-        if not all(math.isfinite(v) for v in vals) or _older(self._att, t_s):
+        isfinite = math.isfinite
+        if not (isfinite(t_s) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)) or _older(
+                self._att, t_s):
             self.diagnostics.rejected += 1
             return
-        self._att.append((*vals, *(float(r) for r in rates)))
-        self._attitude = np.array([roll, pitch, yaw])
+        p, q, r = rates
+        self._att.append((t_s, roll, pitch, yaw, float(p), float(q), float(r)))
+        self._attitude = (roll, pitch, yaw)
         self._process(t_s)
 
     def on_gps(self, t_s: float, vel_ned) -> WindEstimate:
@@ -476,7 +481,7 @@ class WindEstimator:
         v = np.asarray(vel_ned, dtype=float).reshape(-1)
         t_meas = t_s - self.config.gnss_latency_s
         last = self._pending[-1].t_meas if self._pending else self._t_step
-        if (v.size != 3 or not np.all(np.isfinite(v)) or not math.isfinite(t_s)
+        if (v.size != 3 or not math.isfinite(v.dot(_ZERO3)) or not math.isfinite(t_s)
                 or (last is not None and t_meas <= last)):
             self.diagnostics.rejected += 1   # malformed, repeated or out of order
             return self.estimate
