@@ -46,10 +46,10 @@ class MpcController:
     def step(self, dt: float, meas: Measurements, nav: NavState, setpoint: GuidanceOutput,
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
         from companion.flight.autopilot import Setpoint
-        from companion.flight.state import state_from_measurements, wind_to_body
+        from companion.flight.state import state_and_wind
 
-        state = state_from_measurements(meas.gps.vel_ned, meas.attitude, meas.gyro, nav.altitude)
-        wind_body = None if wind_ned is None else wind_to_body(wind_ned, meas.attitude)
+        state, wind_body = state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
+                                          nav.altitude, wind_ned)
         cmd = self.autopilot.step(state, Setpoint(airspeed=setpoint.airspeed,
                                                   altitude=setpoint.altitude,
                                                   climb_rate=setpoint.climb_rate,

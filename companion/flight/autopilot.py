@@ -577,9 +577,9 @@ class Autopilot:
         - cos(theta) wind_w at trim) evaluated at the present attitude, -wind_down, so a
         horizontal wind adds nothing in a bank either."""
         phi, theta = x[self._ix["phi"]], x[self._ix["theta"]]
-        down = np.array([-math.sin(theta), math.sin(phi) * math.cos(theta),
-                         math.cos(phi) * math.cos(theta)])
-        return -float(down @ np.array(wind))
+        ct = math.cos(theta)
+        return -(-math.sin(theta) * wind[0] + math.sin(phi) * ct * wind[1]
+                 + math.cos(phi) * ct * wind[2])
 
     def _integrate(self, lon_theta: list[float], lat_theta: list[float]) -> None:
         """Integrators of the tracking errors (u_a - r_u, e_h, phi - phi_ref); conditional (only

@@ -150,14 +150,19 @@ class WindEstimate:
         return self.status == "fallback"
 
 
-def euler_to_dcm(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body -> NED rotation matrix R(phi, theta, psi) (z-y-x Euler angles, rad)."""
+def _dcm_rows(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
+    """The rows of :func:`euler_to_dcm` as plain floats."""
     cf, sf = math.cos(roll), math.sin(roll)
     ct, st = math.cos(pitch), math.sin(pitch)
     cp, sp = math.cos(yaw), math.sin(yaw)
-    return np.array([[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-                     [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-                     [-st, sf * ct, cf * ct]])
+    return ((ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
+            (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
+            (-st, sf * ct, cf * ct))
+
+
+def euler_to_dcm(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body -> NED rotation matrix R(phi, theta, psi) (z-y-x Euler angles, rad)."""
+    return np.array(_dcm_rows(roll, pitch, yaw))
 
 
 def true_airspeed(diff_pressure_pa: float, abs_pressure_pa: float, temperature_k: float) -> float:
@@ -180,16 +185,16 @@ def air_velocity_ned(airspeed: float, roll: float, pitch: float, yaw: float,
     Va A sin(a - d) = v_D with A = hypot(sin theta, cos theta cos phi), d = atan2(sin theta,
     cos theta cos phi); a is clipped to [-0.3, 0.5] rad. ``solve_alpha=False``: a = 0.
     """
-    R = euler_to_dcm(roll, pitch, yaw)
+    R = _dcm_rows(roll, pitch, yaw)
     if not solve_alpha:
-        return R[:, 0] * airspeed, 0.0
+        return np.array([r[0] * airspeed for r in R]), 0.0
     s, c = math.sin(pitch), math.cos(pitch) * math.cos(roll)
     amp = math.hypot(s, c)
     ratio = climb_down_mps / (airspeed * amp) if airspeed * amp > 1e-6 else 0.0
     alpha = math.atan2(s, c) + math.asin(min(1.0, max(-1.0, ratio)))
     alpha = min(_ALPHA_LIMITS[1], max(_ALPHA_LIMITS[0], alpha))
-    b = airspeed * np.array([math.cos(alpha), 0.0, math.sin(alpha)])
-    return R @ b, alpha
+    b_x, b_z = airspeed * math.cos(alpha), airspeed * math.sin(alpha)   # b_y = 0
+    return np.array([r[0] * b_x + r[2] * b_z for r in R]), alpha
 
 
 def polygon_bound(radius: float, sides: int = 16) -> Polyhedron:
@@ -553,13 +558,14 @@ class WindEstimator:
         tas = _between(self._tas, t_meas - half, t_meas + half) or _nearest(self._tas, t_meas)
         if not att or not tas:
             return None
-        tas = [v for _, v in tas]
-        arr = np.array(att)[:, 1:]
-        ref = arr[len(arr) // 2, 2]
-        yaw = ref + np.mean((arr[:, 2] - ref + math.pi) % (2 * math.pi) - math.pi)
+        # plain float sums: ~10 samples a window, where numpy's per-call cost dominates
+        n, pi = len(att), math.pi
+        ref = att[n // 2][3]
+        yaw = ref + sum((a[3] - ref + pi) % (2 * pi) - pi for a in att) / n
+        roll, pitch, p, q, r = (sum(a[k] for a in att) / n for k in (1, 2, 4, 5, 6))
         u = self._mean_inputs(t_meas - self.config.gnss_period_s, t_meas)
-        return WindowMeans(np.array([arr[:, 0].mean(), arr[:, 1].mean(), yaw]),
-                           float(np.mean(tas)), arr[:, 3:6].mean(axis=0), u)
+        return WindowMeans(np.array([roll, pitch, yaw]), sum(v for _, v in tas) / len(tas),
+                           np.array([p, q, r]), u)
 
     def _measure(self, fix: _Fix) -> None:
         means = self._window_means(fix.t_meas)
