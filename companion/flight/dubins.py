@@ -148,13 +148,14 @@ class Arc:
         period = TWO_PI * self.radius
         ref = lo if hint is None else hint
         k = math.floor((ref - base) / period)
-        cands = [base + j * period for j in (k - 1, k, k + 1, k + 2)]
-        cands = [c for c in cands if lo <= c <= hi] + [lo, hi]
-
-        def cost(t):
+        cands = [c for c in (base + j * period for j in (k - 1, k, k + 1, k + 2)) if lo <= c <= hi]
+        best, best_cost = lo, None
+        for t in (*cands, lo, hi):      # the first of the least (distance to 1e-6 m, |t - ref|)
             q = self.point(t)
-            return (round(math.hypot(q[0] - p[0], q[1] - p[1]), 6), abs(t - ref))
-        return min(cands, key=cost)
+            cost = (round(math.hypot(q[0] - p[0], q[1] - p[1]), 6), abs(t - ref))
+            if best_cost is None or cost < best_cost:
+                best, best_cost = t, cost
+        return best
 
 
 Segment = Line | Arc
@@ -398,8 +399,9 @@ class Path:
         if not math.isfinite(hi):
             hi = lo + 1e6 if s_hint is None else hi
         best, best_d = lo, math.inf
-        first = max(bisect.bisect_right(self._starts, lo) - 1, 0)
-        for seg, start in zip(self.segments[first:], self._starts[first:]):
+        segments, starts = self.segments, self._starts
+        for k in range(max(bisect.bisect_right(starts, lo) - 1, 0), len(segments)):
+            seg, start = segments[k], starts[k]
             if start > hi:
                 break
             a, b = max(lo - start, 0.0), min(hi - start, seg.length)

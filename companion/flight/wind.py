@@ -438,12 +438,8 @@ class WindEstimator:
     # -- inputs ----------------------------------------------------------------------------
     def on_pressures(self, t_s: float, diff_pressure_pa: float, abs_pressure_pa: float,
                      temperature_k: float) -> None:
-        """A new differential-pressure sample of HIL_SENSOR (Pa, Pa, K)."""
-        isfinite = math.isfinite
-        if not (isfinite(t_s) and isfinite(diff_pressure_pa) and isfinite(abs_pressure_pa)
-                and isfinite(temperature_k)) or abs_pressure_pa <= 0 or temperature_k <= 0:
-            self.diagnostics.rejected += 1
-            return
+        """A new differential-pressure sample of HIL_SENSOR (Pa, Pa, K). Inputs that describe no
+        air give a NaN airspeed, which :meth:`on_airspeed` counts as rejected."""
         self.on_airspeed(t_s, true_airspeed(diff_pressure_pa, abs_pressure_pa, temperature_k))
 
     def on_airspeed(self, t_s: float, airspeed_mps: float) -> None:
