@@ -29,8 +29,11 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, autopilot=None) -> None:
-        from companion.flight.autopilot import Autopilot
+        from companion.flight.autopilot import Autopilot, Setpoint
+        from companion.flight.state import state_and_wind
         self.autopilot = autopilot if autopilot is not None else Autopilot.load()
+        # looked up once: a function-level import costs about a microsecond every step
+        self._setpoint, self._state_and_wind = Setpoint, state_and_wind
 
     def metadata(self) -> dict[str, Any]:
         """Controller hashes, region counts and build times for the log's ``controllers`` record."""
@@ -45,15 +48,12 @@ class MpcController:
 
     def step(self, dt: float, meas: Measurements, nav: NavState, setpoint: GuidanceOutput,
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
-        from companion.flight.autopilot import Setpoint
-        from companion.flight.state import state_and_wind
-
-        state, wind_body = state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
-                                          nav.altitude, wind_ned)
-        cmd = self.autopilot.step(state, Setpoint(airspeed=setpoint.airspeed,
-                                                  altitude=setpoint.altitude,
-                                                  climb_rate=setpoint.climb_rate,
-                                                  bank=setpoint.lateral.bank), wind_body)
+        state, wind_body = self._state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
+                                                nav.altitude, wind_ned)
+        cmd = self.autopilot.step(state, self._setpoint(airspeed=setpoint.airspeed,
+                                                        altitude=setpoint.altitude,
+                                                        climb_rate=setpoint.climb_rate,
+                                                        bank=setpoint.lateral.bank), wind_body)
         return [float(c) for c in cmd.controls], cmd.records()
 
 

@@ -366,7 +366,11 @@ class Path:
 
     def point(self, s: float) -> tuple[float, float]:
         """(north, east) at ``s``; past a finite end the path continues straight on."""
-        seg, t = self._locate(s)
+        return self._point_on(*self._locate(s))
+
+    @staticmethod
+    def _point_on(seg: Segment, t: float) -> tuple[float, float]:
+        """(north, east) ``t`` metres along ``seg``, straight on past its end."""
         if t > seg.length:
             n, e = seg.point(seg.length)
             u = _unit(seg.heading_at(seg.length))
@@ -416,9 +420,15 @@ class Path:
 
     def cross_track(self, p: tuple[float, float], s: float) -> float:
         """Signed cross-track error (m, + right of the path) of ``p`` about the path point at ``s``."""
-        q = self.point(s)
-        r = _right(self.heading(s))
-        return (p[0] - q[0]) * r[0] + (p[1] - q[1]) * r[1]
+        return self.cross_track_heading(p, s)[0]
+
+    def cross_track_heading(self, p: tuple[float, float], s: float) -> tuple[float, float]:
+        """(:meth:`cross_track`, :meth:`heading`) at ``s``, the segment located once."""
+        seg, t = self._locate(s)
+        q = self._point_on(seg, t)
+        heading = seg.heading_at(min(t, seg.length))
+        r = _right(heading)
+        return (p[0] - q[0]) * r[0] + (p[1] - q[1]) * r[1], heading
 
     def lookahead(self, s: float, distance: float) -> tuple[float, float]:
         """The path point ``distance`` metres ahead of ``s``."""

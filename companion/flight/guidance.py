@@ -128,11 +128,12 @@ class LateralGuidance:
         tri = wind_correction(los, airspeed, wind)
         bank = math.atan(accel / (cfg.g * max(math.cos(tri.wca), 0.2)))
         bank = max(-cfg.bank_limit, min(cfg.bank_limit, bank))
-        return LateralCommand(s=s, cross_track=self.path.cross_track(position, s), course=los,
+        cross_track, path_heading = self.path.cross_track_heading(position, s)
+        return LateralCommand(s=s, cross_track=cross_track, course=los,
                               heading=tri.heading, bank=bank,
                               yaw_rate=cfg.g * math.tan(bank) / max(airspeed, 1.0),
                               lateral_accel=accel, target=target,
-                              path_heading=self.path.heading(s), wca=tri.wca)
+                              path_heading=path_heading, wca=tri.wca)
 
 
 # ---------------------------------------------------------------------------------------------
