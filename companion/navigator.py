@@ -83,6 +83,7 @@ class Navigator:
         self._jumps_at_start: dict[int, int] | None = None   # DO_JUMP counters to plan with
         self._leg = None                                     # the mission leg being flown
         self.replans = 0
+        self._frame: LocalFrame | None = None                 # frame(): cached while home stays
         params.on_change(lambda name, value: self._on_param(name))
         if home is not None:
             vehicle.set_home(home)
@@ -191,8 +192,14 @@ class Navigator:
 
     # -- flying --------------------------------------------------------------------------
     def frame(self) -> LocalFrame | None:
+        """The local frame about home (None without a home); the same object while home stays."""
         h = self.vehicle.home
-        return None if h is None else LocalFrame(h.lat_deg, h.lon_deg, h.alt_amsl_m)
+        if h is None:
+            return None
+        f = self._frame
+        if f is None or (f.lat0_deg, f.lon0_deg, f.alt0) != (h.lat_deg, h.lon_deg, h.alt_amsl_m):
+            f = self._frame = LocalFrame(h.lat_deg, h.lon_deg, h.alt_amsl_m)
+        return f
 
     def update(self, dt: float, nav: NavState, wind: tuple[float, float]) -> GuidanceOutput:
         """One guidance step of ``dt`` s: plan if asked (or if the wind changed), then guide."""

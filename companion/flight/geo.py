@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 WGS84_A = 6378137.0  # m, semi-major axis
 WGS84_E2 = 6.69437999014e-3  # first eccentricity squared
@@ -31,8 +32,9 @@ class LocalFrame:
     lon0_deg: float
     alt0: float = 0.0
 
-    @property
+    @cached_property
     def _radii(self) -> tuple[float, float]:
+        """(R_N + h0, (R_E + h0) cos(lat0)), m: computed once per frame."""
         s = math.sin(math.radians(self.lat0_deg))
         w = 1.0 - WGS84_E2 * s * s
         r_n = WGS84_A * (1.0 - WGS84_E2) / w**1.5 + self.alt0
