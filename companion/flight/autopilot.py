@@ -339,12 +339,9 @@ class Axis:
         self._hint = -1
         return True
 
-    def step(self, x, d) -> AxisResult:
-        """x: the MPC state (deviations), d: its disturbance parameters. Returns absolute inputs."""
-        return self.step_theta(np.concatenate((x, d)))
-
-    def step_theta(self, theta: np.ndarray) -> AxisResult:
-        """:meth:`step` on the parameter theta = [x; d] (float array, owned by the result).
+    def step(self, theta: np.ndarray) -> AxisResult:
+        """One step at the parameter theta = [x; d] (float array, kept by the result): x the MPC
+        state (deviations), d its disturbance parameters. Returns absolute inputs.
 
         Kept lean (the law itself takes ~2 us, docs/mpqp.md): finiteness by one dot product
         with zeros (NaN exactly when an entry is NaN or infinite), the clip on plain floats
@@ -530,8 +527,8 @@ class Autopilot:
         x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
         wind = self._wind(x, wind_body, airspeed)
         lon_theta, lat_theta = self._mpc_states(x, ref, wind)
-        lon = self.lon.step_theta(np.array(lon_theta))
-        lat = self.lat.step_theta(np.array(lat_theta))
+        lon = self.lon.step(np.array(lon_theta))
+        lat = self.lat.step(np.array(lat_theta))
         self._integrate(lon_theta, lat_theta)
         self._count(lon, lat)
         inputs = dict(zip(LON_INPUTS, lon.u.tolist())) | dict(zip(LAT_INPUTS, lat.u.tolist()))
