@@ -148,13 +148,14 @@ class Arc:
         period = TWO_PI * self.radius
         ref = lo if hint is None else hint
         k = math.floor((ref - base) / period)
-        cands = [base + j * period for j in (k - 1, k, k + 1, k + 2)]
-        cands = [c for c in cands if lo <= c <= hi] + [lo, hi]
-
-        def cost(t):
+        cands = [c for c in (base + j * period for j in (k - 1, k, k + 1, k + 2)) if lo <= c <= hi]
+        best, best_cost = lo, None
+        for t in (*cands, lo, hi):      # the first of the least (distance to 1e-6 m, |t - ref|)
             q = self.point(t)
-            return (round(math.hypot(q[0] - p[0], q[1] - p[1]), 6), abs(t - ref))
-        return min(cands, key=cost)
+            cost = (round(math.hypot(q[0] - p[0], q[1] - p[1]), 6), abs(t - ref))
+            if best_cost is None or cost < best_cost:
+                best, best_cost = t, cost
+        return best
 
 
 Segment = Line | Arc
@@ -365,7 +366,11 @@ class Path:
 
     def point(self, s: float) -> tuple[float, float]:
         """(north, east) at ``s``; past a finite end the path continues straight on."""
-        seg, t = self._locate(s)
+        return self._point_on(*self._locate(s))
+
+    @staticmethod
+    def _point_on(seg: Segment, t: float) -> tuple[float, float]:
+        """(north, east) ``t`` metres along ``seg``, straight on past its end."""
         if t > seg.length:
             n, e = seg.point(seg.length)
             u = _unit(seg.heading_at(seg.length))
@@ -398,8 +403,9 @@ class Path:
         if not math.isfinite(hi):
             hi = lo + 1e6 if s_hint is None else hi
         best, best_d = lo, math.inf
-        first = max(bisect.bisect_right(self._starts, lo) - 1, 0)
-        for seg, start in zip(self.segments[first:], self._starts[first:]):
+        segments, starts = self.segments, self._starts
+        for k in range(max(bisect.bisect_right(starts, lo) - 1, 0), len(segments)):
+            seg, start = segments[k], starts[k]
             if start > hi:
                 break
             a, b = max(lo - start, 0.0), min(hi - start, seg.length)
@@ -414,9 +420,15 @@ class Path:
 
     def cross_track(self, p: tuple[float, float], s: float) -> float:
         """Signed cross-track error (m, + right of the path) of ``p`` about the path point at ``s``."""
-        q = self.point(s)
-        r = _right(self.heading(s))
-        return (p[0] - q[0]) * r[0] + (p[1] - q[1]) * r[1]
+        return self.cross_track_heading(p, s)[0]
+
+    def cross_track_heading(self, p: tuple[float, float], s: float) -> tuple[float, float]:
+        """(:meth:`cross_track`, :meth:`heading`) at ``s``, the segment located once."""
+        seg, t = self._locate(s)
+        q = self._point_on(seg, t)
+        heading = seg.heading_at(min(t, seg.length))
+        r = _right(heading)
+        return (p[0] - q[0]) * r[0] + (p[1] - q[1]) * r[1], heading
 
     def lookahead(self, s: float, distance: float) -> tuple[float, float]:
         """The path point ``distance`` metres ahead of ``s``."""
