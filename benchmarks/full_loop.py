@@ -45,6 +45,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from contract.threads import one_blas_thread  # noqa: E402
+
+one_blas_thread()   # as every mpflight process runs (before numpy loads)
+
 
 class Timed:
     """Wraps an object; every call of one of its methods adds its CPU time to ``self.total``."""

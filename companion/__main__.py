@@ -1,10 +1,14 @@
 """``python -m companion``: the same as ``mpflight companion``."""
 from __future__ import annotations
 
-import argparse
-import sys
+from contract.threads import one_blas_thread
 
-from companion import cli
+one_blas_thread()   # before numpy loads
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+
+from companion import cli  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,8 +19,9 @@ import sys
 import time
 from pathlib import Path
 
+from contract.threads import BLAS_VARS
+
 ROOT = Path(__file__).resolve().parents[1]
-BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 SECTIONS = ("qp", "mpqp", "mhe", "sitl", "mcap")
 VERSIONED = ("numpy", "scipy", "daqp", "piqp", "osqp", "ppopt", "jsbsim", "pymavlink", "mcap",
              "zstandard", "lz4")

@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from contract.threads import one_blas_thread
+    one_blas_thread()     # before any subcommand loads numpy (contract/threads.py says why)
     parser = build_parser()
     args = parser.parse_args(argv)
     module = importlib.import_module(args._module)

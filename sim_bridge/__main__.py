@@ -1,10 +1,14 @@
 """``python -m sim_bridge``: the same as ``mpflight sim`` (see :mod:`sim_bridge.cli`)."""
 from __future__ import annotations
 
-import argparse
-import sys
+from contract.threads import one_blas_thread
 
-from sim_bridge import cli
+one_blas_thread()   # before numpy loads
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+
+from sim_bridge import cli  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
