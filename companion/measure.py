@@ -12,6 +12,7 @@ rho = p / (R T)).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from companion.flight.wind import true_airspeed
@@ -32,7 +33,8 @@ class Measurements:
     """The latest value of every measured quantity (see the module docstring for frames/units).
 
     ``time_us`` is the last HIL_SENSOR's time. ``gps`` is None until the first fix; ``attitude``
-    is (roll, pitch, yaw) from the AHRS, None until the first ATTITUDE.
+    is (roll, pitch, yaw) from the AHRS, None until the first ATTITUDE, and ``attitude_rates``
+    its (rollspeed, pitchspeed, yawspeed), rad/s.
     """
     time_us: int = -1
     gyro: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -45,6 +47,7 @@ class Measurements:
     airspeed_mps: float = 0.0
     fields_updated: int = 0
     attitude: tuple[float, float, float] | None = None
+    attitude_rates: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     gps: GpsFix | None = None
     counts: dict[str, int] = field(default_factory=dict)
 
@@ -88,6 +91,7 @@ def _hil_gps(m: Measurements, msg) -> None:
 
 def _attitude(m: Measurements, msg) -> None:
     m.attitude = (msg.roll, msg.pitch, msg.yaw)
+    m.attitude_rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
 
 
 #: HIL_SENSOR fields_updated bit of the differential pressure (a new pitot sample)
