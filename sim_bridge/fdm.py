@@ -7,7 +7,8 @@ velocity the air moves WITH (blowing towards), m/s. Controls are normalised as i
 in [0, 1]; the surfaces deflect at most +/-25 deg (``DEFLECTION_MAX_RAD``).
 
 Speed matters (the bridge runs lockstep as fast as both sides allow), so every property the wrapper
-touches each frame is looked up once as a JSBSim property node.
+touches each frame is looked up once as a JSBSim property node, and the truth of a frame is a
+tuple of Python floats (``FDMState``).
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -73,13 +74,18 @@ def wrap_pi(angle: float) -> float:
 
 def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
     """Quaternion (w, x, y, z) rotating body -> NED for 3-2-1 Euler angles (rad)."""
+    return np.array(_quat(phi, theta, psi))
+
+
+def _quat(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """:func:`euler_to_quat` as four Python floats (the frame loop's form)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
     cp, sp = math.cos(theta / 2), math.sin(theta / 2)
     cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    return np.array([cr * cp * cy + sr * sp * sy,
-                     sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy])
+    return (cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
 
 
 def body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -108,27 +114,82 @@ def clip_controls(controls: Sequence[float]) -> np.ndarray:
     return np.array(_clip4(controls))
 
 
-@dataclass
-class FDMState:
-    """One frame of truth. SI units, radians, NED navigation frame, body axes x fwd y right z down."""
+class FDMState(NamedTuple):
+    """One frame of truth. SI units, radians, NED navigation frame, body axes x fwd y right z down.
+
+    Every field is a Python float (the bridge's frame loop reads them 120 times a second, and
+    numpy arrays of three cost more to build than the physics step); the vector views
+    ``vel_ned``, ``euler``, ``quat``, ``omega_body``, ``accel_body``, ``wind_ned`` and
+    ``controls`` are numpy arrays built from those floats on each access."""
     time_s: float
     lat_rad: float
     lon_rad: float
     alt_m: float              #: geodetic altitude above mean sea level, m
-    vel_ned: np.ndarray       #: (3,) inertial (ground) velocity, m/s
-    euler: np.ndarray         #: (3,) roll, pitch, yaw, rad (yaw in [-pi, pi))
-    quat: np.ndarray          #: (4,) w, x, y, z, body -> NED
-    omega_body: np.ndarray    #: (3,) p, q, r inertial body rates, rad/s (what a gyro reads)
-    accel_body: np.ndarray    #: (3,) specific force, body axes, m/s^2 (level flight ~ (0, 0, -9.81))
+    vn: float                 #: inertial (ground) velocity, NED, m/s
+    ve: float
+    vd: float
+    phi: float                #: roll, rad
+    theta: float              #: pitch, rad
+    psi: float                #: yaw, rad, in [-pi, pi)
+    qw: float                 #: quaternion body -> NED (w, x, y, z)
+    qx: float
+    qy: float
+    qz: float
+    p: float                  #: inertial body rates, rad/s (what a gyro reads)
+    q: float
+    r: float
+    ax: float                 #: specific force, body axes, m/s^2 (level flight ~ (0, 0, -9.81))
+    ay: float
+    az: float
     airspeed: float           #: true airspeed, m/s
     alpha: float              #: angle of attack, rad
     beta: float               #: sideslip, rad
-    wind_ned: np.ndarray      #: (3,) total true wind (steady + gust + turbulence), blowing towards, m/s
+    wn: float                 #: total true wind (steady + gust + turbulence), blowing towards, NED, m/s
+    we: float
+    wd: float
     pressure_pa: float        #: static pressure at the aircraft, Pa
     temperature_k: float      #: static temperature, K
     density: float            #: air density, kg/m^3
-    controls: np.ndarray      #: (4,) applied [aileron, elevator, rudder, throttle], normalised
+    aileron: float            #: applied controls, normalised (contract sense)
+    elevator: float
+    rudder: float
+    throttle: float
     rpm: float                #: propeller speed, rev/min
+
+    @property
+    def vel_ned(self) -> np.ndarray:
+        """(3,) inertial (ground) velocity, NED, m/s."""
+        return np.array((self.vn, self.ve, self.vd))
+
+    @property
+    def euler(self) -> np.ndarray:
+        """(3,) roll, pitch, yaw, rad (yaw in [-pi, pi))."""
+        return np.array((self.phi, self.theta, self.psi))
+
+    @property
+    def quat(self) -> np.ndarray:
+        """(4,) w, x, y, z, body -> NED."""
+        return np.array((self.qw, self.qx, self.qy, self.qz))
+
+    @property
+    def omega_body(self) -> np.ndarray:
+        """(3,) p, q, r inertial body rates, rad/s."""
+        return np.array((self.p, self.q, self.r))
+
+    @property
+    def accel_body(self) -> np.ndarray:
+        """(3,) specific force, body axes, m/s^2."""
+        return np.array((self.ax, self.ay, self.az))
+
+    @property
+    def wind_ned(self) -> np.ndarray:
+        """(3,) total true wind, NED, blowing towards, m/s."""
+        return np.array((self.wn, self.we, self.wd))
+
+    @property
+    def controls(self) -> np.ndarray:
+        """(4,) applied [aileron, elevator, rudder, throttle], normalised."""
+        return np.array((self.aileron, self.elevator, self.rudder, self.throttle))
 
 
 @dataclass
@@ -161,7 +222,7 @@ class AerosondeFDM:
             raise RuntimeError(f"JSBSim could not load {MODEL_NAME} from {self.root}")
         self.exec.set_dt(self.dt)
         pm = self.exec.get_property_manager()
-        self._read_nodes = [self._node(pm, name) for name in _READ]
+        self._read = [self._node(pm, name).get_double_value for name in _READ]
         self._cmd_nodes = [self._node(pm, name) for name in _CMD]
         self._wind_nodes = [self._node(pm, name) for name in _WIND]
         self._rate_node = self._node(pm, "fcs/surface-rate-limit-rad_sec")
@@ -206,21 +267,16 @@ class AerosondeFDM:
 
     def state(self) -> FDMState:
         """The truth after the last frame, SI and radians (see ``FDMState``)."""
-        v = [n.get_double_value() for n in self._read_nodes]
+        v = [get() for get in self._read]
         phi, theta, psi = v[7], v[8], wrap_pi(v[9])
         fm = FT / v[16]
         d = 1.0 / DEFLECTION_MAX_RAD
         return FDMState(
-            time_s=v[0], lat_rad=v[1], lon_rad=v[2], alt_m=v[3] * FT,
-            vel_ned=np.array([v[4] * FT, v[5] * FT, v[6] * FT]),
-            euler=np.array([phi, theta, psi]), quat=euler_to_quat(phi, theta, psi),
-            omega_body=np.array(v[10:13]),
-            accel_body=np.array([v[13] * fm, v[14] * fm, v[15] * fm]),
-            airspeed=v[17] * FT, alpha=v[18], beta=v[19],
-            wind_ned=np.array([v[20] * FT, v[21] * FT, v[22] * FT]),
-            pressure_pa=v[23] * PSF, temperature_k=v[24] * KELVIN_PER_RANKINE,
-            density=v[25] * SLUG_FT3,
-            controls=np.array([v[26] * d, v[27] * d, v[28] * d, v[29]]), rpm=v[30])
+            v[0], v[1], v[2], v[3] * FT, v[4] * FT, v[5] * FT, v[6] * FT,
+            phi, theta, psi, *_quat(phi, theta, psi), v[10], v[11], v[12],
+            v[13] * fm, v[14] * fm, v[15] * fm, v[17] * FT, v[18], v[19],
+            v[20] * FT, v[21] * FT, v[22] * FT, v[23] * PSF, v[24] * KELVIN_PER_RANKINE,
+            v[25] * SLUG_FT3, v[26] * d, v[27] * d, v[28] * d, v[29], v[30])
 
     # ------------------------------------------------------------------ state setting
     def initialise(self, lat_deg: float, lon_deg: float, alt_m: float, airspeed: float,

@@ -27,8 +27,9 @@ peer that answers on HIL_SENSOR has seen everything of that frame (and is woken 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Callable
 
+from sim_bridge.fdm import FDMState
 from sim_bridge.mavlink_io import MavlinkLink, mavlink2
 from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import GnssFix, SensorSuite, isa_density
@@ -44,6 +45,10 @@ DIFF_FLAGS = 0x400
 # SYS_STATUS sensor bits: 3D gyro, 3D accel, 3D mag, abs pressure, diff pressure, GPS
 _SENSORS_PRESENT = 0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20
 
+_HIL_SENSOR = mavlink2.MAVLink_hil_sensor_message
+_ATTITUDE = mavlink2.MAVLink_attitude_message
+_HIL_STATE_QUATERNION = mavlink2.MAVLink_hil_state_quaternion_message
+
 
 def frame_time_us(k: int, rate_hz: float) -> int:
     """Simulation time of frame ``k`` in microseconds: round(k 1e6 / fs)."""
@@ -54,21 +59,21 @@ class Schedule:
     """Which frames a message of ``rate_hz`` is due in, at physics rate ``fs`` (0 Hz: never).
 
     Due at frame 0 and whenever ``floor(k r / fs)`` increases, i.e. at ``k = ceil(m fs / r)``,
-    m = 0, 1, 2, ...; remembers the last due frame in ``last_k``.
+    m = 0, 1, 2, ...; remembers the last due frame in ``last_k`` and the next in ``next_k``.
     """
 
     def __init__(self, rate_hz: float, fs: float) -> None:
         self.ratio = rate_hz / fs
         self.last_k = 0
         self._m = 0
-        self._next = 0 if self.ratio > 0.0 else math.inf
+        self.next_k: float = 0 if self.ratio > 0.0 else math.inf
 
     def due(self, k: int) -> bool:
-        if k < self._next:
+        if k < self.next_k:
             return False
         self.last_k = k
         self._m = math.floor(k * self.ratio + 1e-9) + 1
-        self._next = math.ceil(self._m / self.ratio - 1e-9)
+        self.next_k = math.ceil(self._m / self.ratio - 1e-9)
         return True
 
 
@@ -86,7 +91,11 @@ def _u16(x: float) -> int:
 
 
 class FrameEncoder:
-    """Builds and sends the messages of each frame; holds the sensors and their last readings."""
+    """Builds and sends the messages of each frame; holds the sensors and their last readings.
+
+    Most frames (7 of 12 at the default rates) carry only HIL_SENSOR with new IMU fields; the
+    schedules of everything else are looked at only from the first frame any of them is due
+    (``_next_due``), which is what makes a frame cheap."""
 
     def __init__(self, scenario: Scenario, link: MavlinkLink) -> None:
         fs = scenario.physics_rate_hz
@@ -101,6 +110,7 @@ class FrameEncoder:
             ("heartbeat", r.heartbeat_hz), ("global_position_int", r.global_position_int_hz),
             ("vfr_hud", r.vfr_hud_hz), ("sys_status", r.sys_status_hz),
             ("hil_state_quaternion", r.hil_state_quaternion_hz), ("wind_cov", r.wind_cov_hz))}
+        self._next_due: float = 0
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pressure_pa, self.baro_alt_m, self.diff_pa = 0.0, 0.0, 0.0
         self.fix: GnssFix | None = None
@@ -112,47 +122,57 @@ class FrameEncoder:
         """Seconds since ``name`` was last due (call before :meth:`Schedule.due` updates it)."""
         return (k - self.sched[name].last_k) / self.fs
 
-    def send_frame(self, k: int, state: Any) -> bytes:
+    def send_frame(self, k: int, state: FDMState) -> bytes:
         """Send frame ``k``'s messages for FDM ``state``; returns the HIL_SENSOR bytes (re-sendable)."""
         t_us = frame_time_us(k, self.fs)
-        gyro, accel, flags = self._sample_hil_sensor(k, state)
-        self.suite.gnss.push(state.lat_rad, state.lon_rad, state.alt_m, state.vel_ned)
+        s = state
+        suite = self.suite
+        gx, gy, gz = gyro = suite.imu.gyro.measure((s.p, s.q, s.r))
+        accel = suite.imu.accel.measure((s.ax, s.ay, s.az))
+        suite.gnss.push(s.lat_rad, s.lon_rad, s.alt_m, (s.vn, s.ve, s.vd))
+        flags = IMU_FLAGS
+        if k >= self._next_due:
+            flags |= self._sample_slow_sensors(k, s)
+            self._send_slow(k, t_us, s, gyro)
+            self._next_due = min(sc.next_k for sc in self.sched.values())
+        # HIL_SENSOR last: it closes the frame, so a peer answering it has seen the whole frame
+        mag = self.mag
+        sensor = self.link.queue_values(
+            _HIL_SENSOR, t_us, accel[0], accel[1], accel[2], gx, gy, gz, mag[0], mag[1], mag[2],
+            self.pressure_pa / 100.0, self.diff_pa / 100.0, self.baro_alt_m,
+            s.temperature_k - 273.15, flags, 0)
+        self.link.flush()
+        return sensor
+
+    def _sample_slow_sensors(self, k: int, s: FDMState) -> int:
+        """Sample the magnetometer, barometer and pitot where due; their ``fields_updated`` bits."""
+        suite, sched = self.suite, self.sched
+        flags = 0
+        if sched["mag"].due(k):
+            self.mag = suite.mag.measure((s.qw, s.qx, s.qy, s.qz))
+            flags |= MAG_FLAGS
+        dt = self._dt_since("baro", k)
+        if sched["baro"].due(k):
+            self.pressure_pa, self.baro_alt_m = suite.baro.measure(s.alt_m, dt)
+            flags |= BARO_FLAGS
+        if sched["pitot"].due(k):
+            self.diff_pa = suite.pitot.measure(s.density, s.airspeed)
+            flags |= DIFF_FLAGS
+        return flags
+
+    def _send_slow(self, k: int, t_us: int, s: FDMState, gyro: tuple[float, float, float]) -> None:
+        """Queue the messages below the physics rate that are due in frame ``k`` (GNSS fix and
+        ATTITUDE first: telemetry reports them)."""
         dt = self._dt_since("gnss", k)
         if self.sched["gnss"].due(k):
             self.fix = self.suite.gnss.measure(dt)
             self._send_gps(t_us)
         dt = self._dt_since("attitude", k)
         if self.sched["attitude"].due(k):
-            a = self.ahrs = self.suite.ahrs.measure(state.euler, dt)
-            self.link.queue_values(mavlink2.MAVLink_attitude_message,
-                                   t_us // 1000, a[0], a[1], a[2], gyro[0], gyro[1], gyro[2])
-        self._send_telemetry(k, t_us, state)
-        self._send_truth(k, t_us, state)
-        # HIL_SENSOR last: it closes the frame, so a peer answering it has seen the whole frame
-        sensor = self.link.queue_values(
-            mavlink2.MAVLink_hil_sensor_message, t_us, accel[0], accel[1], accel[2], gyro[0],
-            gyro[1], gyro[2], self.mag[0], self.mag[1], self.mag[2], self.pressure_pa / 100.0,
-            self.diff_pa / 100.0, self.baro_alt_m, state.temperature_k - 273.15, flags, 0)
-        self.link.flush()
-        return sensor
-
-    def _sample_hil_sensor(self, k: int, state: Any) -> tuple[tuple, tuple, int]:
-        """Sample the IMU, and the magnetometer, barometer and pitot when due: (gyro, accel,
-        fields_updated)."""
-        suite, sched = self.suite, self.sched
-        gyro, accel = suite.imu.measure(state.omega_body.tolist(), state.accel_body.tolist())
-        flags = IMU_FLAGS
-        if sched["mag"].due(k):
-            self.mag = suite.mag.measure(state.quat)
-            flags |= MAG_FLAGS
-        dt = self._dt_since("baro", k)
-        if sched["baro"].due(k):
-            self.pressure_pa, self.baro_alt_m = suite.baro.measure(state.alt_m, dt)
-            flags |= BARO_FLAGS
-        if sched["pitot"].due(k):
-            self.diff_pa = suite.pitot.measure(state.density, state.airspeed)
-            flags |= DIFF_FLAGS
-        return gyro, accel, flags
+            a = self.ahrs = self.suite.ahrs.measure((s.phi, s.theta, s.psi), dt)
+            self.link.queue_values(_ATTITUDE, t_us // 1000, a[0], a[1], a[2], *gyro)
+        self._send_telemetry(k, t_us, s)
+        self._send_truth(k, t_us, s)
 
     def _send_gps(self, t_us: int) -> None:
         f = self.fix
@@ -163,7 +183,7 @@ class FrameEncoder:
             _u16(math.hypot(vn, ve) * 100.0), _i16(vn * 100.0), _i16(ve * 100.0),
             _i16(vd * 100.0), _cdeg(math.atan2(ve, vn)), 12))
 
-    def _send_telemetry(self, k: int, t_us: int, state: Any) -> None:
+    def _send_telemetry(self, k: int, t_us: int, state: FDMState) -> None:
         sched, f, a = self.sched, self.fix, self.ahrs
         if sched["global_position_int"].due(k):
             self.link.queue(mavlink2.MAVLink_global_position_int_message(
@@ -177,7 +197,7 @@ class FrameEncoder:
             airspeed = math.sqrt(2.0 * max(self.diff_pa, 0.0) / rho)
             self.link.queue(mavlink2.MAVLink_vfr_hud_message(
                 airspeed, math.hypot(f.vel_ned[0], f.vel_ned[1]), _cdeg(a[2]) // 100,
-                _u16(state.controls[3] * 100.0), self.baro_alt_m, -f.vel_ned[2]))
+                _u16(state.throttle * 100.0), self.baro_alt_m, -f.vel_ned[2]))
         if sched["sys_status"].due(k):
             c = self.status_counters()
             self.link.queue(mavlink2.MAVLink_sys_status_message(
@@ -190,20 +210,18 @@ class FrameEncoder:
                 mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
                 mavlink2.MAV_STATE_ACTIVE, 3))
 
-    def _send_truth(self, k: int, t_us: int, state: Any) -> None:
+    def _send_truth(self, k: int, t_us: int, s: FDMState) -> None:
         sched = self.sched
         if sched["hil_state_quaternion"].due(k):
-            p, q, r = state.omega_body.tolist()
-            vn, ve, vd = state.vel_ned.tolist()
-            ax, ay, az = (a * (1000.0 / 9.80665) for a in state.accel_body.tolist())   # mG
-            eas = state.airspeed * math.sqrt(state.density / 1.225)
+            g = 1000.0 / 9.80665                                   # m/s^2 -> mG
+            eas = s.airspeed * math.sqrt(s.density / 1.225)
             self.link.queue_values(
-                mavlink2.MAVLink_hil_state_quaternion_message, t_us, *state.quat.tolist(), p, q, r,
-                int(round(math.degrees(state.lat_rad) * 1e7)),
-                int(round(math.degrees(state.lon_rad) * 1e7)), int(round(state.alt_m * 1000.0)),
-                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), _u16(eas * 100.0),
-                _u16(state.airspeed * 100.0), _i16(ax), _i16(ay), _i16(az), truth=True)
+                _HIL_STATE_QUATERNION, t_us, s.qw, s.qx, s.qy, s.qz, s.p, s.q, s.r,
+                int(round(math.degrees(s.lat_rad) * 1e7)),
+                int(round(math.degrees(s.lon_rad) * 1e7)), int(round(s.alt_m * 1000.0)),
+                _i16(s.vn * 100.0), _i16(s.ve * 100.0), _i16(s.vd * 100.0), _u16(eas * 100.0),
+                _u16(s.airspeed * 100.0), _i16(s.ax * g), _i16(s.ay * g), _i16(s.az * g),
+                truth=True)
         if sched["wind_cov"].due(k):
-            wn, we, wd = state.wind_ned
             self.link.queue(mavlink2.MAVLink_wind_cov_message(
-                t_us, wn, we, wd, 0.0, 0.0, state.alt_m, 0.0, 0.0), truth=True)
+                t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0), truth=True)

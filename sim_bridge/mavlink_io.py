@@ -31,8 +31,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values"]
 
-_MAGIC_V2 = 253
-_HEADER = struct.Struct("<BBBBBBBHB")   # magic, len, incompat, compat, seq, sys, comp, id (24 bit)
+_MAGIC_V2 = bytes((mavlink2.PROTOCOL_MARKER_V2,))
+#: the header after the magic byte: len, incompat (0), compat (0), seq, sys, comp, id (24 bit)
+_HEADER = struct.Struct("<B2xBBBHB")
 _CRC = struct.Struct("<H")
 
 
@@ -87,12 +88,12 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
     if mav.signing.sign_outgoing:
         raise ValueError("encode_values does not sign: use encode")
     payload = cls.unpacker.pack(*values).rstrip(b"\0") or b"\0"
+    seq = mav.seq
+    mav.seq = (seq + 1) & 0xFF
     msg_id = cls.id
-    head = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                        msg_id & 0xFFFF, msg_id >> 16)
-    mav.seq = (mav.seq + 1) % 256
-    body = head[1:] + payload
-    return head[:1] + body + _CRC.pack(frame_crc(body, cls.crc_extra))
+    body = _HEADER.pack(len(payload), seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
+                        msg_id >> 16) + payload
+    return _MAGIC_V2 + body + _CRC.pack(frame_crc(body, cls.crc_extra))
 
 
 @dataclass
