@@ -83,11 +83,15 @@ def _cdeg(rad: float) -> int:
 
 
 def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))
+    """``x`` rounded and saturated to int16."""
+    v = int(round(x))
+    return -32768 if v < -32768 else 32767 if v > 32767 else v
 
 
 def _u16(x: float) -> int:
-    return max(0, min(65535, int(round(x))))
+    """``x`` rounded and saturated to uint16."""
+    v = int(round(x))
+    return 0 if v < 0 else 65535 if v > 65535 else v
 
 
 class FrameEncoder:

@@ -9,10 +9,12 @@ an id this dialect does not know count as ``unknown``; both are dropped, never r
 Speed (the lockstep loop exchanges one datagram each way per physics frame): messages are framed
 by :func:`encode`, which gives exactly the bytes of pymavlink's ``msg.pack(mav)`` (its message
 classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC) without pymavlink's per-call
-header object and buffer copies, about 5x faster. A datagram of plain MAVLink 2 frames (every
-lockstep answer) is cut by length and decoded frame by frame with pymavlink's ``decode``
-(:func:`contract.framing.decode_plain_v2`, as the companion does); any other datagram goes
-through pymavlink's byte parser.
+header object and buffer copies, about 5x faster. A datagram that is one HIL_ACTUATOR_CONTROLS
+frame (every lockstep answer) is CRC-checked and unpacked with the message's struct
+(:func:`decode_actuator_controls`, a quarter of pymavlink's decode); any other datagram of plain
+MAVLink 2 frames is cut by length and decoded frame by frame with pymavlink's ``decode``
+(:func:`contract.framing.decode_plain_v2`, as the companion does); anything else goes through
+pymavlink's byte parser.
 """
 from __future__ import annotations
 
@@ -21,15 +23,16 @@ import select
 import socket
 import struct
 from dataclasses import dataclass, fields
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
-from contract.framing import decode_plain_v2, frame_crc
+from contract.framing import crc_ok, decode_plain_v2, frame_crc
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
 from contract.wait import wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values"]
+__all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values",
+           "ActuatorControls", "decode_actuator_controls"]
 
 _MAGIC_V2 = bytes((mavlink2.PROTOCOL_MARKER_V2,))
 #: the header after the magic byte: len, incompat (0), compat (0), seq, sys, comp, id (24 bit)
@@ -94,6 +97,38 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
     body = _HEADER.pack(len(payload), seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
                         msg_id >> 16) + payload
     return _MAGIC_V2 + body + _CRC.pack(frame_crc(body, cls.crc_extra))
+
+
+_ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
+_ACTUATORS_ID = bytes((_ACTUATORS.id & 0xFF, (_ACTUATORS.id >> 8) & 0xFF, _ACTUATORS.id >> 16))
+_ACTUATORS_SIZE = _ACTUATORS.unpacker.size
+
+
+class ActuatorControls(NamedTuple):
+    """A HIL_ACTUATOR_CONTROLS as :func:`decode_actuator_controls` gives it: the fields of
+    pymavlink's message, with its values, and its ``get_type``."""
+    time_usec: int
+    controls: list[float]
+    mode: int
+    flags: int
+
+    @staticmethod
+    def get_type() -> str:
+        return "HIL_ACTUATOR_CONTROLS"
+
+
+def decode_actuator_controls(data: bytes) -> ActuatorControls | None:
+    """The HIL_ACTUATOR_CONTROLS in ``data`` if ``data`` is exactly one plain (unsigned)
+    MAVLink 2 frame of it whose CRC checks, as every lockstep answer is; else None (anything
+    else goes to pymavlink). The payload is read as pymavlink's decode reads it: cut or
+    zero-padded to the message's size, unpacked with the message's struct (wire order
+    time_usec, flags, controls[16], mode)."""
+    n = len(data)
+    if (n < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2 or data[2] or data[1] + 12 != n
+            or data[7:10] != _ACTUATORS_ID or not crc_ok(data, _ACTUATORS.crc_extra)):
+        return None
+    v = _ACTUATORS.unpacker.unpack(data[10:n - 2].ljust(_ACTUATORS_SIZE, b"\0")[:_ACTUATORS_SIZE])
+    return ActuatorControls(v[0], list(v[2:18]), v[18], v[1])
 
 
 @dataclass
@@ -171,7 +206,9 @@ class MavlinkLink:
     def receive(self, timeout_s: float = 0.0, spin_s: float = 0.0
                 ) -> list[mavlink2.MAVLink_message]:
         """The valid, known messages of the next datagram that arrives within ``timeout_s``
-        (0: only one already queued); [] if none came (or it held none). The first ``spin_s``
+        (0: only one already queued); [] if none came (or it held none). A lockstep answer
+        (one HIL_ACTUATOR_CONTROLS frame) comes back as an :class:`ActuatorControls`, any
+        other message as pymavlink's. The first ``spin_s``
         of the wait spins (:func:`contract.wait.wait_readable`: lockstep)."""
         if timeout_s > 0.0 and not wait_readable(self._poll, timeout_s, spin_s):
             return []
@@ -182,6 +219,10 @@ class MavlinkLink:
         self.counters.rx_datagrams += 1
         if self.target is None:
             self.target = peer
+        command = decode_actuator_controls(data)
+        if command is not None:
+            self.counters.rx_messages += 1
+            return [command]
         msgs = decode_plain_v2(self._decoder, data)
         return self._parse(data) if msgs is None else self._keep_valid(msgs)
 

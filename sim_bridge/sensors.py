@@ -172,11 +172,13 @@ class Magnetometer:
         self._sigma = float(cfg.mag.noise_gauss)
 
     def measure(self, quat) -> tuple[float, float, float]:
-        """m_body = R(q)^T m_ned + noise (R of :func:`quat_to_dcm`, written out: 50 Hz)."""
-        w, x, y, z = (float(c) for c in quat)
+        """m_body = R(q)^T m_ned + noise (R of :func:`quat_to_dcm`, written out: 50 Hz);
+        ``quat`` (w, x, y, z) as Python floats (an array works, slower)."""
+        w, x, y, z = quat
         fn, fe, fd = self._field
         s = self._sigma
-        nx, ny, nz = (s * n for n in self._normals.next())
+        nx, ny, nz = self._normals.next()
+        nx, ny, nz = s * nx, s * ny, s * nz
         r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
         r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
         r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
@@ -271,9 +273,9 @@ class Ahrs:
         self._normals = _Normals(rng, 4)     # per reading: 3 white, then the Gauss-Markov step
 
     def measure(self, euler, dt_s: float) -> tuple[float, float, float]:
-        """(roll, pitch, yaw) rad, yaw wrapped to [-pi, pi)."""
+        """(roll, pitch, yaw) rad, yaw wrapped to [-pi, pi); ``euler`` (rad) as Python floats."""
         w0, w1, w2, g = self._normals.next()
-        r, p, y = (float(c) for c in euler)
+        r, p, y = euler
         s0, s1, s2 = self._white
         yaw = y + s2 * w2
         yaw = (yaw + self._gm.advance(dt_s, g) + math.pi) % (2.0 * math.pi) - math.pi

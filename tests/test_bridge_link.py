@@ -3,7 +3,8 @@
 ``encode`` must produce the bytes of ``msg.pack(mav)`` for every message the bridge sends, and
 ``MavlinkLink.receive`` must take, count and drop datagrams exactly as a fresh pymavlink parser
 per datagram does, whatever the bytes (random values from seeded generators, derandomised
-hypothesis runs).
+hypothesis runs); a lockstep answer it decodes itself (``ActuatorControls``) carries the field
+values pymavlink's message has.
 """
 import math
 import socket
@@ -16,7 +17,7 @@ from hypothesis import given, settings, strategies as st
 import contract.mavlink as contract
 from pymavlink.dialects.v20 import common as mavlink2
 from contract.framing import decode_plain_v2
-from sim_bridge.mavlink_io import MavlinkLink, encode, encode_values
+from sim_bridge.mavlink_io import ActuatorControls, MavlinkLink, encode, encode_values
 
 # the messages the bridge sends, with a generator of random field values for each
 _U8, _U16, _I16 = (0, 255), (0, 65535), (-32768, 32767)
@@ -102,16 +103,23 @@ def _reference(data: bytes):
 
 def _same(a, b):
     assert a.get_type() == b.get_type()
-    assert a.to_dict().keys() == b.to_dict().keys()
-    for key, x in a.to_dict().items():
-        y = b.to_dict()[key]
+    if isinstance(a, ActuatorControls):       # the lockstep fast path: pymavlink's field values
+        _same_values(a._asdict(), {key: getattr(b, key) for key in b.get_fieldnames()})
+        return
+    _same_values(a.to_dict(), b.to_dict())
+    assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_crc()) == \
+        (b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_crc())
+    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+
+
+def _same_values(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for key, x in a.items():
+        y = b[key]
         if isinstance(x, list):
             assert np.array_equal(np.array(x), np.array(y), equal_nan=True), key
         else:
             assert x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y)), key
-    assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_crc()) == \
-        (b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_crc())
-    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
 
 
 def _answer(rng) -> bytes:
@@ -160,7 +168,7 @@ def _receive_all(link, sender, data):
 def test_received_answers_and_corruptions_are_what_pymavlink_makes_of_them(pair):
     link, sender = pair
     rng = np.random.default_rng(13)
-    fast = 0
+    fast = plain = 0
     for _ in range(150):
         for data in _variants(rng, _answer(rng)):
             want, bad, unknown = _reference(data)
@@ -169,8 +177,10 @@ def test_received_answers_and_corruptions_are_what_pymavlink_makes_of_them(pair)
             assert len(got) == len(want), data.hex()
             for a, b in zip(got, want):
                 _same(a, b)
-            fast += decode_plain_v2(mavlink2.MAVLink(None), data) is not None
+            fast += len(got) == 1 and isinstance(got[0], ActuatorControls)
+            plain += decode_plain_v2(mavlink2.MAVLink(None), data) is not None
     assert fast >= 150                            # the unchanged answers took the fast path
+    assert plain > fast                           # and two answers in one datagram the plain one
 
 
 @settings(max_examples=300, derandomize=True, deadline=None)
