@@ -126,13 +126,12 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     (bytes) of a frame's datagram and of the answer.
 
     Bridge: physics step, state read, sensors + encoding of the frame's messages (nothing
-    sent), decoding the answer, setting the controls. Client: finding the frame's HIL_SENSOR and
+    sent), decoding the answer (the link's lockstep fast path), setting the controls. Client: finding the frame's HIL_SENSOR and
     reading its time (CRC checked, the lean client's path), building and encoding the answer."""
     from sim_bridge.bridge import start_vehicle
     from sim_bridge.frames import FrameEncoder
     from sim_bridge.lockstep_client import LockstepClient, hil_sensor_frames
-    from contract.framing import decode_plain_v2
-    from sim_bridge.mavlink_io import MavlinkLink, encode, mavlink2
+    from sim_bridge.mavlink_io import MavlinkLink, decode_actuator_controls, mavlink2
     from sim_bridge.scenario import Scenario
 
     class Keep(MavlinkLink):
@@ -158,12 +157,10 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     sensors = [parser.decode(bytearray(hil_sensor_frames(d)[-1])) for d in link.datagrams]
 
     def answer(m):
-        return encode(mavlink2.MAVLink_hil_actuator_controls_message(
-            m.time_usec, client.controls, 128, 1), client.mav)
+        return client.answer_bytes(m.time_usec)
     answers = [answer(m) for m in sensors]
-    decoder = mavlink2.MAVLink(None)
-    commands = [decode_plain_v2(decoder, a)[0].controls[:4] for a in answers]
-    t["answer decode"] = _cpu_us(lambda a: decode_plain_v2(decoder, a), answers)
+    commands = [decode_actuator_controls(a).controls[:4] for a in answers]
+    t["answer decode"] = _cpu_us(decode_actuator_controls, answers)
     t["set controls"] = _cpu_us(fdm.set_controls, commands)
     t["physics step"] = _cpu_us(lambda k: fdm.step(), ks)
     t["client: HIL_SENSOR time (CRC checked)"] = _cpu_us(

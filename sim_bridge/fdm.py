@@ -105,8 +105,12 @@ def _clip4(controls: Sequence[float]) -> list[float]:
     if len(values) != 4 or not all(map(math.isfinite, values)):
         raise ValueError(f"controls must be 4 finite numbers [ail, elev, rud, thr], got {values}")
     a, e, r, t = values
-    return [min(1.0, max(-1.0, a)), min(1.0, max(-1.0, e)), min(1.0, max(-1.0, r)),
-            min(1.0, max(0.0, t))]
+    return [_clip(a, -1.0), _clip(e, -1.0), _clip(r, -1.0), _clip(t, 0.0)]
+
+
+def _clip(x: float, lo: float) -> float:
+    """``x`` clipped to [lo, 1]."""
+    return lo if x < lo else 1.0 if x > 1.0 else x
 
 
 def clip_controls(controls: Sequence[float]) -> np.ndarray:

@@ -9,8 +9,8 @@ Unless it keeps messages or has an ``on_message`` callback it is lean, as a peer
 each frame's time would be: it walks the datagram's MAVLink 2 frames by their length bytes and,
 of the HIL_SENSOR frames only, checks the CRC and reads ``time_usec`` (the payload's first field);
 a datagram it cannot walk exactly (a bad length, garbage) goes to the full parser. The answer
-is packed with the bridge's encoder (``sim_bridge.mavlink_io.encode``: the bytes pymavlink's
-``pack`` gives).
+is packed with the bridge's encoder (``sim_bridge.mavlink_io.encode_values``: the bytes
+pymavlink's ``pack`` gives).
 """
 from __future__ import annotations
 
@@ -25,12 +25,13 @@ import contract.mavlink as contract
 from contract.framing import crc_ok, split_plain_v2
 from contract.wait import DEFAULT_SPIN_S, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
-from sim_bridge.mavlink_io import encode
+from sim_bridge.mavlink_io import encode_values
 
 __all__ = ["LockstepClient", "hil_sensor_frames"]
 
 _HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
 _HIL_SENSOR_CRC_EXTRA = mavlink2.MAVLink_hil_sensor_message.crc_extra
+_ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 #: time_usec, HIL_SENSOR's first payload field (a trailing-zero cut payload is padded back)
 _TIME_USEC = struct.Struct("<Q")
 
@@ -94,10 +95,15 @@ class LockstepClient:
 
     def answer(self, time_usec: int) -> None:
         """Send the HIL_ACTUATOR_CONTROLS for the frame stamped ``time_usec``."""
-        msg = mavlink2.MAVLink_hil_actuator_controls_message(
-            time_usec, self.controls, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED, contract.LOCKSTEP_FLAG)
-        self.sock.sendto(encode(msg, self.mav), self.bridge)
+        self.sock.sendto(self.answer_bytes(time_usec), self.bridge)
         self.answers += 1
+
+    def answer_bytes(self, time_usec: int) -> bytes:
+        """The HIL_ACTUATOR_CONTROLS frame answering ``time_usec`` (lockstep flag, armed), next
+        in the client's sequence: ``msg.pack(mav)``'s bytes, packed from the values in wire
+        order (time_usec, flags, controls[16], mode)."""
+        return encode_values(_ACTUATORS, self.mav, time_usec, contract.LOCKSTEP_FLAG,
+                             *self.controls, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
     def _messages(self, parser: mavlink2.MAVLink, data: bytes) -> list:
         """The messages of a datagram the client looks at (lean: the stamps of its HIL_SENSORs

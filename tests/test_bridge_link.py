@@ -274,6 +274,31 @@ def test_encode_values_in_constructor_order_is_pack_for_the_per_frame_messages(c
         encode_values(cls, mav, *flat)
 
 
+def test_the_lockstep_clients_answer_is_what_pymavlink_packs():
+    """The client packs its HIL_ACTUATOR_CONTROLS from values in wire order (not the
+    constructor's): byte for byte pymavlink's ``pack``, sequence numbers included."""
+    from sim_bridge.lockstep_client import LockstepClient
+
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        controls = [float(x) for x in rng.standard_normal(int(rng.integers(1, 17)))]
+        if rng.random() < 0.3:
+            controls[-1] = 0.0                    # trailing zeros: a truncated payload
+        client = LockstepClient(controls)
+        try:
+            client.mav.seq = int(rng.integers(0, 256))
+            mav = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_AUTOPILOT)
+            mav.seq = client.mav.seq
+            t_usec = int(rng.integers(0, 2**40))
+            expected = mavlink2.MAVLink_hil_actuator_controls_message(
+                t_usec, client.controls, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED,
+                contract.LOCKSTEP_FLAG).pack(mav)
+            assert client.answer_bytes(t_usec) == expected
+            assert client.mav.seq == (mav.seq + 1) % 256     # as MAVLink.send advances it
+        finally:
+            client.close()
+
+
 def test_each_component_numbers_its_frames_in_sequence():
     """MAVLink's seq counts each sender's frames (mod 256), so a receiver can count losses."""
     link = MavlinkLink((contract.LOOPBACK, 0), None)
