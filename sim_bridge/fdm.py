@@ -13,6 +13,7 @@ tuple of Python floats (``FDMState``).
 from __future__ import annotations
 
 import math
+import operator
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,6 +119,12 @@ def clip_controls(controls: Sequence[float]) -> np.ndarray:
     return np.array(_clip4(controls))
 
 
+def _vector(*names: str, doc: str) -> property:
+    """A read-only property: the fields ``names`` as a new numpy array on each access."""
+    get = operator.attrgetter(*names)
+    return property(lambda self: np.array(get(self)), doc=doc)
+
+
 class FDMState(NamedTuple):
     """One frame of truth. SI units, radians, NED navigation frame, body axes x fwd y right z down.
 
@@ -160,40 +167,14 @@ class FDMState(NamedTuple):
     throttle: float
     rpm: float                #: propeller speed, rev/min
 
-    @property
-    def vel_ned(self) -> np.ndarray:
-        """(3,) inertial (ground) velocity, NED, m/s."""
-        return np.array((self.vn, self.ve, self.vd))
-
-    @property
-    def euler(self) -> np.ndarray:
-        """(3,) roll, pitch, yaw, rad (yaw in [-pi, pi))."""
-        return np.array((self.phi, self.theta, self.psi))
-
-    @property
-    def quat(self) -> np.ndarray:
-        """(4,) w, x, y, z, body -> NED."""
-        return np.array((self.qw, self.qx, self.qy, self.qz))
-
-    @property
-    def omega_body(self) -> np.ndarray:
-        """(3,) p, q, r inertial body rates, rad/s."""
-        return np.array((self.p, self.q, self.r))
-
-    @property
-    def accel_body(self) -> np.ndarray:
-        """(3,) specific force, body axes, m/s^2."""
-        return np.array((self.ax, self.ay, self.az))
-
-    @property
-    def wind_ned(self) -> np.ndarray:
-        """(3,) total true wind, NED, blowing towards, m/s."""
-        return np.array((self.wn, self.we, self.wd))
-
-    @property
-    def controls(self) -> np.ndarray:
-        """(4,) applied [aileron, elevator, rudder, throttle], normalised."""
-        return np.array((self.aileron, self.elevator, self.rudder, self.throttle))
+    vel_ned = _vector("vn", "ve", "vd", doc="(3,) inertial (ground) velocity, NED, m/s")
+    euler = _vector("phi", "theta", "psi", doc="(3,) roll, pitch, yaw, rad (yaw in [-pi, pi))")
+    quat = _vector("qw", "qx", "qy", "qz", doc="(4,) w, x, y, z, body -> NED")
+    omega_body = _vector("p", "q", "r", doc="(3,) p, q, r inertial body rates, rad/s")
+    accel_body = _vector("ax", "ay", "az", doc="(3,) specific force, body axes, m/s^2")
+    wind_ned = _vector("wn", "we", "wd", doc="(3,) total true wind, NED, blowing towards, m/s")
+    controls = _vector("aileron", "elevator", "rudder", "throttle",
+                       doc="(4,) applied [aileron, elevator, rudder, throttle], normalised")
 
 
 @dataclass
