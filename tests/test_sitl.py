@@ -60,6 +60,9 @@ def test_gcs_uploads_and_starts_a_mission_and_every_item_is_reached(tmp_path):
         with attach_sitl(int(fields["gcs"]), log, process=proc) as late:
             _late_gcs_checks(late, flown, log)
             proc.send_signal(signal.SIGTERM)
+            # the pair stops in wall time while lockstep runs on: 5 s of simulated time can pass
+            # first, so the wait starts once the process has ended (a wait then says so)
+            proc.wait(30)
             with pytest.raises(SitlError, match="a process ended"):
                 late.wait_message("HEARTBEAT", lambda m: False, timeout=5.0)
     finally:
