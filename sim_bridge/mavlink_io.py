@@ -12,9 +12,10 @@ classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC) without pymavlink'
 header object and buffer copies, about 5x faster. A datagram that is one HIL_ACTUATOR_CONTROLS
 frame (every lockstep answer) is CRC-checked and unpacked with the message's struct
 (:func:`decode_actuator_controls`, a quarter of pymavlink's decode); any other datagram of plain
-MAVLink 2 frames is cut by length and decoded frame by frame with pymavlink's ``decode``
-(:func:`contract.framing.decode_plain_v2`, as the companion does); anything else goes through
-pymavlink's byte parser.
+MAVLink 2 frames is cut by length and decoded frame by frame by the lean decoder of
+:func:`contract.framing.decode_plain_v2` (the companion's path: the same message objects as
+pymavlink's ``decode``, proven in tests/test_framing.py); anything else goes through pymavlink's
+byte parser.
 """
 from __future__ import annotations
 
