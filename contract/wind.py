@@ -27,10 +27,10 @@ def wind_from(speed: float, from_deg: float) -> np.ndarray:
     return np.array([round(north, 12) + 0.0, round(east, 12) + 0.0, 0.0])
 
 
-def parse_wind(text: str) -> np.ndarray:
-    """``"SPEED@FROM_DEG"`` (m/s, degrees true the wind comes from) -> NED wind vector, m/s.
+def parse_speed_from(text: str) -> tuple[float, float]:
+    """``"SPEED@FROM_DEG"`` -> (speed m/s, degrees true the wind comes from, in [0, 360)).
 
-    Raises ValueError naming the text if it is not of that form."""
+    Raises ValueError naming the text if it is not of that form or not a valid wind."""
     parts = str(text).strip().split("@")
     if len(parts) != 2:
         raise ValueError(f"wind {text!r}: expected SPEED@FROM_DEG, e.g. 6@270")
@@ -39,6 +39,14 @@ def parse_wind(text: str) -> np.ndarray:
     except ValueError:
         raise ValueError(f"wind {text!r}: SPEED and FROM_DEG must be numbers, e.g. 6@270") from None
     try:
-        return wind_from(speed, from_deg)
+        wind_from(speed, from_deg)          # the one check of a valid wind
     except ValueError as exc:
         raise ValueError(f"wind {text!r}: {exc}") from None
+    return speed, from_deg % 360.0
+
+
+def parse_wind(text: str) -> np.ndarray:
+    """``"SPEED@FROM_DEG"`` (m/s, degrees true the wind comes from) -> NED wind vector, m/s.
+
+    Raises ValueError naming the text if it is not of that form."""
+    return wind_from(*parse_speed_from(text))

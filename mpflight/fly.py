@@ -84,15 +84,11 @@ def prepare(args: argparse.Namespace, mission_path: Path):
     (MissionFileError and ScenarioError included) naming what is wrong."""
     from companion.cli import default_log_path
     from companion.flight.mission_files import load_mission
-    from contract.wind import parse_wind
+    from contract.wind import parse_speed_from
     from mpflight.pair import flight_scenario, start_state
 
     mission = load_mission(mission_path)
-    wind = None
-    if getattr(args, "wind", None) is not None:
-        north, east, _ = parse_wind(args.wind)
-        speed = math.hypot(north, east)
-        wind = (speed, math.degrees(math.atan2(-east, -north)) % 360.0 if speed > 0 else 270.0)
+    wind = parse_speed_from(args.wind) if getattr(args, "wind", None) is not None else None
     if not (math.isfinite(args.speedup) and args.speedup > 0):
         raise ValueError(f"--speedup must be a positive number, got {args.speedup}")
     log_path = Path(args.log) if args.log else default_log_path(str(mission_path))

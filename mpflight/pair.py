@@ -23,80 +23,45 @@ from typing import TYPE_CHECKING
 from companion.mission import POSITION_COMMANDS, Mission
 
 if TYPE_CHECKING:
-    from sim_bridge.scenario import Scenario
+    from sim_bridge.scenario import Scenario, Start
 
 #: the companion may build the explicit controllers first (a cache miss: about 25 s)
 READY_TIMEOUT_S = 600.0
 
 
-@dataclass(frozen=True)
-class StartState:
-    """Where the flight starts: degrees, m AMSL, m/s, degrees true."""
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    airspeed_mps: float
-    heading_deg: float
-
-
-def start_state(mission: Mission, airspeed: float) -> StartState:
-    """Over home, at the first positioned item's altitude, heading for it."""
+def start_state(mission: Mission, airspeed: float) -> "Start":
+    """The scenario's ``[start]`` for ``mission``: over home, at the first positioned item's
+    altitude, heading for it (degrees, m AMSL, m/s, degrees true)."""
     from companion.flight.geo import LocalFrame
+    from sim_bridge.scenario import Start
 
     first = next((it for it in mission.items if it.command in POSITION_COMMANDS), None)
     if first is None:
-        return StartState(mission.home_lat, mission.home_lon, mission.home_alt + 100.0, airspeed, 0.0)
+        return Start(mission.home_lat, mission.home_lon, mission.home_alt + 100.0, airspeed, 0.0)
     n, e = LocalFrame(mission.home_lat, mission.home_lon, mission.home_alt).to_ne(first.x, first.y)
     heading = math.degrees(math.atan2(e, n)) % 360.0 if math.hypot(n, e) > 1.0 else 0.0
-    return StartState(mission.home_lat, mission.home_lon, mission.altitude_amsl(first), airspeed,
-                      heading)
+    return Start(mission.home_lat, mission.home_lon, mission.altitude_amsl(first), airspeed,
+                 heading)
 
 
-def flight_scenario(start: StartState, *, base: Path | None = None, seed: int | None = None,
+def flight_scenario(start: "Start", *, base: Path | None = None, seed: int | None = None,
                     wind: tuple[float, float] | None = None, turbulence: str | None = None,
                     realtime: bool = False, speedup: float = 1.0) -> tuple[str, "Scenario"]:
-    """The scenario the bridge flies, as TOML text and as the parsed ``Scenario``.
+    """The scenario the bridge flies, as a complete scenario file's text and as the ``Scenario``.
 
     It is the scenario file ``base`` (docs/bridge.md keys; None: the built-in defaults) with
     the start put over the mission (``start``), lockstep and speed-up as the command line asks,
     and the seed, wind (speed m/s, degrees true it blows FROM) and turbulence severity given on
-    the command line in place of the file's (None: the file's). A bad ``base`` raises
-    ``ScenarioError`` naming the file and key, before anything starts."""
-    import tomllib
+    the command line in place of the file's (None: the file's), by ``Scenario.with_overrides``
+    as ``mpflight sim`` applies its own. A bad ``base`` raises ``ScenarioError`` naming the
+    file and key, before anything starts."""
+    from sim_bridge.scenario import load_scenario
 
-    import tomli_w
-
-    from sim_bridge.scenario import load_scenario, parse_scenario
-
-    table: dict = {}
-    if base is not None:
-        load_scenario(base)                        # judged as the bridge would judge it
-        table = tomllib.loads(Path(base).read_text(encoding="utf-8"))
-    overlay: dict = {
-        "start": {"lat_deg": start.lat_deg, "lon_deg": start.lon_deg, "alt_m": start.alt_m,
-                  "airspeed_mps": start.airspeed_mps, "heading_deg": start.heading_deg},
-        "lockstep": {"enabled": not realtime, "speedup": speedup},
-    }
-    if seed is not None:
-        overlay["seed"] = int(seed)
-    if wind is not None:
-        overlay["wind"] = {"speed_mps": wind[0], "from_deg": wind[1] % 360.0}
-    if turbulence is not None:
-        overlay.setdefault("wind", {})["turbulence"] = {"severity": turbulence}
-    text = tomli_w.dumps(_merged(table, overlay))
-    source = f"{base} + command line" if base is not None else "command line"
-    return text, parse_scenario(text, source)
-
-
-def _merged(base: dict, over: dict) -> dict:
-    """``base`` with ``over``'s keys put in, tables merged key by key (neither is changed)."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merged(out[key], value)
-        else:
-            out[key] = value
-    return out
+    speed, from_deg = wind if wind is not None else (None, None)
+    scenario = load_scenario(base).with_overrides(
+        start=start, seed=seed, wind_speed_mps=speed, wind_from_deg=from_deg, turbulence=turbulence,
+        lockstep=not realtime, speedup=speedup)
+    return scenario.to_toml(), scenario
 
 
 def _drain(stream, sink: list[str]) -> None:

@@ -53,15 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _scenario_from(args: argparse.Namespace):
     """Scenario file + command-line overrides; raises ScenarioError / ValueError."""
-    from contract.wind import parse_wind
+    from contract.wind import parse_speed_from
     from sim_bridge.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    speed = from_deg = None
-    if args.wind is not None:
-        north, east, _ = parse_wind(args.wind)
-        speed = math.hypot(north, east)
-        from_deg = math.degrees(math.atan2(-east, -north)) % 360.0
+    speed, from_deg = parse_speed_from(args.wind) if args.wind is not None else (None, None)
     return sc.with_overrides(seed=args.seed, wind_speed_mps=speed, wind_from_deg=from_deg,
                              lockstep=False if args.realtime else None, speedup=args.speedup,
                              lockstep_timeout_s=args.lockstep_timeout,

@@ -239,13 +239,25 @@ class Scenario:
         """8 hex digits identifying every value (not the file name): equal digests, equal runs."""
         return hashlib.sha256(repr(dataclasses.replace(self, source="")).encode()).hexdigest()[:8]
 
+    def to_toml(self) -> str:
+        """The scenario as a complete scenario file (every key; :func:`parse_scenario` reads it
+        back to an equal scenario, ``digest`` and all)."""
+        import tomli_w
+        return tomli_w.dumps(_table_of(self))
+
     def with_overrides(self, *, seed: int | None = None, wind_speed_mps: float | None = None,
-                       wind_from_deg: float | None = None, lockstep: bool | None = None,
+                       wind_from_deg: float | None = None, turbulence: str | None = None,
+                       start: Start | None = None, lockstep: bool | None = None,
                        speedup: float | None = None,
                        lockstep_timeout_s: float | None = None,
                        lockstep_spin_s: float | None = None) -> Scenario:
         """A copy with command-line overrides applied (validated like file values)."""
         sc = self
+        if start is not None:
+            for f in dataclasses.fields(Start):
+                _check_value(Start, f.name, getattr(start, f.name), f"start.{f.name}",
+                             "command line")
+            sc = dataclasses.replace(sc, start=start)
         if seed is not None:
             _check_value(Scenario, "seed", seed, "seed", "command line")
             sc = dataclasses.replace(sc, seed=seed)
@@ -256,6 +268,11 @@ class Scenario:
         if wind_from_deg is not None:
             _check_value(Wind, "from_deg", wind_from_deg % 360.0, "wind.from_deg", "command line")
             wind = dataclasses.replace(wind, from_deg=wind_from_deg % 360.0)
+        if turbulence is not None:
+            _check_value(Turbulence, "severity", turbulence, "wind.turbulence.severity",
+                         "command line")
+            wind = dataclasses.replace(wind, turbulence=dataclasses.replace(wind.turbulence,
+                                                                            severity=turbulence))
         ls = sc.lockstep
         if lockstep is not None:
             ls = dataclasses.replace(ls, enabled=lockstep)
@@ -270,6 +287,22 @@ class Scenario:
             _check_value(Lockstep, "spin_s", lockstep_spin_s, "lockstep.spin_s", "command line")
             ls = dataclasses.replace(ls, spin_s=lockstep_spin_s)
         return dataclasses.replace(sc, wind=wind, lockstep=ls)
+
+
+def _table_of(obj: Any) -> dict[str, Any]:
+    """A scenario dataclass as the TOML table :func:`_build` reads (internal fields left out)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        kind, value = f.metadata.get("kind"), getattr(obj, f.name)
+        if kind == "internal":
+            continue
+        if kind == "table":
+            out[f.name] = _table_of(value)
+        elif kind == "list":
+            out[f.name] = [_table_of(item) for item in value]
+        else:
+            out[f.name] = list(value) if kind == "vec3" else value
+    return out
 
 
 def _fail(source: str, key: str, why: str) -> ScenarioError:

@@ -8,7 +8,6 @@ and CPU seconds after each part.
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 from typing import Callable
@@ -23,7 +22,7 @@ def bridge_for(mission, seed: int = 1, wind_speed: float = 0.0, wind_from: float
     from sim_bridge.bridge import start_vehicle
     from sim_bridge.frames import FrameEncoder
     from sim_bridge.mavlink_io import MavlinkLink
-    from sim_bridge.scenario import Scenario, Start
+    from sim_bridge.scenario import Scenario
 
     class MemoryLink(MavlinkLink):
         datagram = b""
@@ -33,12 +32,8 @@ def bridge_for(mission, seed: int = 1, wind_speed: float = 0.0, wind_from: float
             self.counters.tx_messages += len(self._queued)
             self._queued.clear()
 
-    st = start_state(mission, 23.0)
-    sc = dataclasses.replace(Scenario(), seed=seed,
-                             start=Start(st.lat_deg, st.lon_deg, st.alt_m, st.airspeed_mps,
-                                         st.heading_deg),
-                             wind=dataclasses.replace(Scenario().wind, speed_mps=wind_speed,
-                                                      from_deg=wind_from))
+    sc = Scenario().with_overrides(start=start_state(mission, 23.0), seed=seed,
+                                   wind_speed_mps=wind_speed, wind_from_deg=wind_from)
     fdm, _ = start_vehicle(sc)
     link = MemoryLink(("127.0.0.1", 0), None)
     return sc, fdm, FrameEncoder(sc, link), link

@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from sim_bridge.scenario import Gust, Scenario, ScenarioError, key_table, load_scenario, parse_scenario
+from sim_bridge.scenario import (Gust, Scenario, ScenarioError, Start, key_table, load_scenario,
+                                 parse_scenario)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,6 +70,19 @@ def test_overrides_are_validated_like_file_values():
         Scenario().with_overrides(wind_speed_mps=90.0)
     with pytest.raises(ScenarioError, match="command line: lockstep.speedup"):
         Scenario().with_overrides(speedup=0.0)
+    sc = Scenario().with_overrides(turbulence="light", start=Start(10.0, 20.0, 300.0, 25.0, 90.0))
+    assert sc.wind.turbulence.severity == "light" and sc.start.alt_m == 300.0
+    with pytest.raises(ScenarioError, match="command line: wind.turbulence.severity"):
+        Scenario().with_overrides(turbulence="gale")
+    with pytest.raises(ScenarioError, match="command line: start.alt_m"):
+        Scenario().with_overrides(start=Start(10.0, 20.0, 20000.0, 25.0, 90.0))
+
+
+def test_to_toml_is_a_complete_scenario_file():
+    windy = load_scenario(ROOT / "missions" / "windy.toml")
+    for sc in (Scenario(), windy, windy.with_overrides(seed=3, turbulence="severe")):
+        back = parse_scenario(sc.to_toml())
+        assert back.digest() == sc.digest() and back.wind.gusts == sc.wind.gusts
 
 
 def test_one_minus_cosine_gust_shape():

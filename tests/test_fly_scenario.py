@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 from companion.logread import FlightLogReader
-from mpflight.pair import StartState, flight_scenario
-from sim_bridge.scenario import Scenario, ScenarioError, parse_scenario
+from mpflight.pair import flight_scenario
+from sim_bridge.scenario import Scenario, ScenarioError, Start, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 WINDY = ROOT / "missions" / "windy.toml"
-START = StartState(-35.36, 149.16, 700.0, 23.0, 45.0)
+START = Start(-35.36, 149.16, 700.0, 23.0, 45.0)
 
 
 def test_the_file_keeps_its_values_and_the_command_line_replaces_only_what_it_gives():
