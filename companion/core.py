@@ -55,13 +55,13 @@ Outbound = list[tuple[str, bytes]]
 #: a HIL_SENSOR time beyond this (about 31 years of sim time) is malformed: it would overflow
 #: the log's nanosecond times (found by tests/test_fuzz_ports.py)
 MAX_SIM_US = 10**15
-#: /companion/event: one record per event (restart, lost/regained GCS or bridge; docs/topics.md)
 #: the answer, HIL_ACTUATOR_CONTROLS: framed from its payload struct (``contract.framing``), the
 #: bytes and message object of pymavlink's encode + pack (tests/test_framing.py)
 _ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
 _ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
 _UNUSED_CONTROLS = [0.0] * 12
 _BRIDGE_COMPONENTS = (contract.COMP_SENSORS, contract.COMP_TRUTH)
+#: /companion/event: one record per event (restart, lost/regained GCS or bridge; docs/topics.md)
 EVENT_SCHEMA = {"type": "object", "properties": {"event": {"type": "string"}},
                 "required": ["event"], "additionalProperties": True}
 
@@ -158,8 +158,7 @@ class Core:
                     return []
                 if t_us > self.now_us:
                     self.now_us = t_us
-        if self.log is not None:
-            self.log.mavlink("in", raw, msg, self.now_us * 1000, peer)
+        self._log_mavlink("in", raw, msg, peer)
         if peer == "gcs":
             out = self._send_gcs(self.link.handle(msg, self.now_us))
             self._log_mission_state()
@@ -229,8 +228,7 @@ class Core:
         self._answer, msg = _ANSWER.pack(
             self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
             (t_us, controls, mode, contract.LOCKSTEP_FLAG))
-        if self.log is not None:
-            self.log.mavlink("out", self._answer, msg, self.now_us * 1000, "bridge")
+        self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
         gcs = self.link.tick(t_us)
         return out + self._send_gcs(gcs) if gcs else out

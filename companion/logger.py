@@ -255,9 +255,9 @@ def infer_json_schema(value: Any) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------ helpers
 def _frame_header(raw: bytes, msg: Any) -> tuple[int, int, int]:
-    """(system id, component id, sequence) of a frame: from the bytes, else the parsed header."""
-    if len(raw) >= 7 and raw[0] == 0xFD:
-        return raw[5], raw[6], raw[4]
+    """(system id, component id, sequence) of a frame that is not a whole MAVLink 2 one (those
+    :func:`_payload_builder`'s function reads itself): a MAVLink 1 frame's bytes, else the
+    parsed header."""
     if len(raw) >= 5 and raw[0] == 0xFE:
         return raw[3], raw[4], raw[2]
     header = msg.get_header() if hasattr(msg, "get_header") else None
@@ -359,8 +359,7 @@ class FoxgloveMcapWriter:
     Each message costs about a third of the ``mcap`` package's ``Writer.add_message`` (docs/log.md).
     Its ``sequence`` field is a per-channel counter set by the SDK (readers use file order).
     Compression runs in the calling thread (``compression_threads=0``), so the cost is where the
-    write is and no thread competes with the simulation for a core. A metadata record with no
-    entries is not written (the SDK skips it).
+    write is and no thread competes with the simulation for a core.
     """
 
     def __init__(self, path: str, *, chunk_size: int, compression: str):
@@ -419,8 +418,8 @@ class FoxgloveMcapWriter:
 
 class PythonMcapWriter:
     """The ``mcap`` package's pure-Python ``Writer`` (the log's writer before foxglove-sdk; kept
-    for ``benchmarks/logger_bench.py`` and as a fallback). It writes a global ``sequence``
-    (0, 1, 2, ... in write order, modulo 2**32) on every message."""
+    for the comparison of ``benchmarks/logger_bench.py``). Messages carry ``sequence`` 0: readers
+    use the file order (docs/topics.md)."""
 
     def __init__(self, path: str, *, chunk_size: int, compression: str):
         from mcap.writer import CompressionType, Writer
@@ -430,7 +429,6 @@ class PythonMcapWriter:
         self._file = open(path, "wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=codec)
         self._writer.start(profile="", library=f"mpflight logger {LOG_FORMAT_VERSION}")
-        self._sequence = 0
 
     def schema(self, name: str, encoding: str, data: bytes) -> Any:
         return self._writer.register_schema(name, encoding, data)
@@ -438,12 +436,7 @@ class PythonMcapWriter:
     def channel(self, topic: str, encoding: str, schema: Any, metadata: dict[str, str]) -> Emit:
         channel_id = self._writer.register_channel(topic, encoding, schema or 0, metadata)
         add = self._writer.add_message
-
-        def emit(data: bytes, time_ns: int) -> None:
-            seq = self._sequence
-            self._sequence = seq + 1
-            add(channel_id, time_ns, data, time_ns, seq & 0xFFFFFFFF)
-        return emit
+        return lambda data, time_ns: add(channel_id, time_ns, data, time_ns, 0)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
@@ -690,14 +683,6 @@ class FlightLog:
         inferred from this first payload (:func:`infer_json_schema`); later payloads are not
         checked against it. ``time_ns`` is simulation time in ns.
         """
-        channel = self._topic_channels.get(name)
-        if channel is None:
-            if not name.startswith("/"):
-                raise ValueError(f"topic names are slash paths like /estimator/wind, got {name!r}")
-            schema_id = self._schema_id(schema_name, schema if schema is not None
-                                        else infer_json_schema(payload), name)
-            channel = self._sink.channel(name, JSON_ENCODING, schema_id, {})
-            self._topic_channels[name] = channel
         try:
             data = encode_json(payload)
         except TypeError as exc:
@@ -705,6 +690,14 @@ class FlightLog:
         time_ns = int(time_ns)
         if not 0 <= time_ns <= MAX_TIME_NS:
             raise _bad_time(f"topic {name}", time_ns)
+        channel = self._topic_channels.get(name)   # registered only for a message it can take
+        if channel is None:
+            if not name.startswith("/"):
+                raise ValueError(f"topic names are slash paths like /estimator/wind, got {name!r}")
+            schema_id = self._schema_id(schema_name, schema if schema is not None
+                                        else infer_json_schema(payload), name)
+            channel = self._sink.channel(name, JSON_ENCODING, schema_id, {})
+            self._topic_channels[name] = channel
         self._add(channel, time_ns, data)
         if not self._defer:
             self._after_write()
@@ -746,9 +739,12 @@ class FlightLog:
         self.topic(topic, LOCATION_FIX, payload, time_ns, schema=LOCATION_FIX_SCHEMA)
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
-        """Write a metadata record (values that are not strings are stored as compact JSON)."""
+        """Write a metadata record (values that are not strings are stored as compact JSON); a
+        record with no entries is not written (foxglove-sdk skips one: so do both writers)."""
+        record = _stringify(data, f"metadata {name!r}")
         self.drain()
-        self._sink.metadata(name, _stringify(data, f"metadata {name!r}"))
+        if record:
+            self._sink.metadata(name, record)
 
     def attach(self, name: str, data: bytes | str, media_type: str, time_ns: int | None = None) -> None:
         """Attach a file (e.g. the mission), stamped with ``time_ns`` or the last message's time."""

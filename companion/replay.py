@@ -139,26 +139,19 @@ def build_core(run: dict[str, str], estimator: str | None, sets: dict[str, float
     return core
 
 
-def attached_state(reader):
+def attached_state(reader, attachments) -> Any:
     """The stored vehicle state (``companion.store``) a companion attached to its log when it
-    started from one, else None."""
+    started from one (among ``attachments``, the log's), else None. The replay starts from the
+    same state, as the determinism rule asks."""
     from companion.store import FILE_NAME, StoreError, parse
 
-    for att in reader.attachments():
+    for att in attachments:
         if att.name == FILE_NAME:
             try:
                 return parse(att.data, f"{reader.path}:{FILE_NAME}")
             except StoreError as exc:
                 raise ReplayError(str(exc)) from None
     return None
-
-
-def restore_attached_state(reader, core, state=None) -> None:
-    """A companion that started from a stored vehicle state attached the file to its log: the
-    replay starts from the same state, as the determinism rule asks."""
-    state = state if state is not None else attached_state(reader)
-    if state is not None:
-        core.restore(state, "log attachment")
 
 
 def controller_note(reader, core) -> str | None:
@@ -182,12 +175,12 @@ def _out_metadata(reader, run: dict[str, str], changes: dict[str, Any]) -> dict[
     return meta
 
 
-def _copy_extras(reader, log) -> None:
-    """The logged run's other metadata records and attachments (the mission file)."""
+def _copy_extras(reader, attachments, log) -> None:
+    """The logged run's other metadata records and its attachments (the mission file)."""
     for name, data in reader.metadata():
         if name not in ("run", "versions"):
             log.metadata(name, data)
-    for att in reader.attachments():
+    for att in attachments:
         log.attach(att.name, att.data, att.media_type, att.log_time)
 
 
@@ -359,16 +352,18 @@ def replay(path: str, out_path: str | None = None, *, estimator: str | None = No
     if changes and out_path is None:
         raise ReplayError("a what-if replay (--estimator/--set) needs -o OUT.mcap")
     log = None
+    attachments = reader.attachments()   # read once (a damaged log is scanned for them)
     if out_path is not None:
         if Path(out_path).resolve() == Path(path).resolve():
             raise ReplayError(f"-o {out_path}: would overwrite the log being replayed")
         log = FlightLog(out_path, metadata=_out_metadata(reader, run, changes))
-        _copy_extras(reader, log)
+        _copy_extras(reader, attachments, log)
     try:
-        state = attached_state(reader)
+        state = attached_state(reader, attachments)
         core = build_core(run, changes.get("estimator"), sets, log,
                           None if state is None else state.params)
-        restore_attached_state(reader, core, state)
+        if state is not None:
+            core.restore(state, "log attachment")
         note = controller_note(reader, core)
         inbound, replayed = feed(core, reader)
     finally:

@@ -4,10 +4,8 @@ Markers: ``slow`` (long studies) and ``benchmark`` are excluded from the default
 ``pyproject.toml``; run them with ``pytest -m slow`` or ``pytest -m benchmark``.
 """
 
-import os
+from contract.threads import one_blas_thread
 
-# The estimators and solvers work on small matrices, where BLAS threads only add overhead and, on
-# a loaded machine, spin: measured here, the estimation tests took 220 s with OpenBLAS's default
-# threads and 41 s with one. Set before anything imports numpy; an explicit setting wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# as every mpflight process runs (contract/threads.py): measured here, the estimation tests took
+# 220 s with OpenBLAS's default threads and 41 s with one. Before anything imports numpy.
+one_blas_thread()

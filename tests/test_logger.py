@@ -175,7 +175,8 @@ def test_both_writers_write_the_same_log(tmp_path):
     n_controls = sum(f.msg.msgname == "HIL_ACTUATOR_CONTROLS" for f in logged)
     assert len(native[0]) == 2 * len(logged) + 3 * n_controls
     assert native == python
-    assert [m[3] for m in native[0]] == list(range(len(native[0])))
+    # file order is the write order, across channels: the raw frames as they were logged
+    assert [m[4] for m in native[0] if m[0].endswith("/raw")] == [f.raw for f in logged]
     assert dict(native[1])["versions"]["foxglove-sdk"] != "not installed"
     # the chunk size is honoured: chunks close once past 64 KiB of records (a record is < 2 KiB)
     sizes = {}
