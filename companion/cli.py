@@ -126,7 +126,7 @@ def build(args: argparse.Namespace):
     if params is None:
         params = {} if state is None else state.params
     controller = make_controller(args.controller, not getattr(args, "no_wind_in_mpc", False),
-                                 {k: v for k, v in params.items() if k.startswith("MPC_")})
+                                 _weights(params))
     log = None
     if not args.no_log:
         # defer: run_loop drains it after sending each answer (companion.process)
@@ -187,6 +187,15 @@ def open_store(args: argparse.Namespace, log_path):
                  "mission kept, disarmed" if state.clean_exit else
                  f"mode {state.mode}, {'armed' if state.armed else 'disarmed'}"), file=sys.stderr)
     return store, state
+
+
+def _weights(params: dict[str, float]) -> dict[str, float]:
+    """The stored weight multipliers an explicit law can be built for: those the registry
+    accepts (a stale or out-of-range one is left at 1 here, and refused by name when the core
+    restores the parameters: ``Core.restore``)."""
+    from companion.flight.autopilot import WEIGHT_PARAMS
+    from companion.link.params import acceptable
+    return acceptable({k: v for k, v in params.items() if k.startswith("MPC_")}, WEIGHT_PARAMS)[0]
 
 
 def make_controller(name: str, use_wind: bool = True, weights: dict[str, float] | None = None):

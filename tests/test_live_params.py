@@ -228,3 +228,27 @@ def test_build_refuses_a_bad_set_naming_it_and_builds_nothing(tmp_path, item, wh
                            "--set", item], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and what in done.stderr and item.split("=")[0] in done.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_stale_or_out_of_range_stored_weights_are_refused_by_name_not_built(tmp_path):
+    """A store from another version holds MPC_Q_COURSE (removed) and MPC_R_AIL=0 (out of range):
+    the restarted companion builds its explicit laws without them (as it would have crashed
+    building for them), sets the good parameter, and says which it refused."""
+    import argparse
+
+    from companion import cli
+    from companion.flight.autopilot import AutopilotConfig
+    from companion.store import StateStore, VehicleState, store_path
+
+    StateStore(store_path(tmp_path)).write(VehicleState(params={
+        "MPC_Q_COURSE": 2.0, "MPC_R_AIL": 0.0, "FS_GCS_TIMEOUT": 30.0}), force=True)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    core, _ = cli.build(parser.parse_args(["--no-log", "--state-dir", str(tmp_path),
+                                           "--estimator", "none"]))
+    autopilot = core.controller.autopilot
+    assert autopilot.config.lat_R == AutopilotConfig().lat_R          # built as default
+    assert core.registry.get("MPC_R_AIL") == 1.0 and core.registry.get("FS_GCS_TIMEOUT") == 30.0
+    texts = "".join(m.text for m in core.nav.vehicle._outbox       # 50-character chunks
+                    if m.get_type() == "STATUSTEXT")
+    assert "Restored 1 parameters, refused MPC_Q_COURSE MPC_R_AIL" in texts, texts

@@ -52,13 +52,8 @@ def _multipliers(items: list[str]) -> dict[str, float]:
     """``NAME=VALUE`` items as {MPC_* name: multiplier}, each in its parameter's range
     (docs/gcs.md); ValueError naming a bad item."""
     from companion.flight.autopilot import WEIGHT_PARAMS
-    from companion.link.params import Registry, parse_assignments
-    out, registry = parse_assignments(items), Registry()
-    for name, value in out.items():
-        if name not in WEIGHT_PARAMS:
-            raise ValueError(f"--set {name}: not a weight parameter (one of "
-                             + ", ".join(WEIGHT_PARAMS) + ")")
-        error = registry.set(name, value)
-        if error:
-            raise ValueError(f"--set {name}={value:g}: {error}")
-    return out
+    from companion.link.params import acceptable, parse_assignments
+    kept, refused = acceptable(parse_assignments(items), WEIGHT_PARAMS, "a weight parameter")
+    for name, why in refused.items():
+        raise ValueError(f"--set {name}: {why}")
+    return kept

@@ -121,6 +121,24 @@ def parse_assignments(items: list[str]) -> dict[str, float]:
     return out
 
 
+def acceptable(values: dict[str, float], names, what: str = "a known parameter"
+               ) -> tuple[dict[str, float], dict[str, str]]:
+    """Those of ``values`` named in ``names`` (each ``what``) that a GCS could set (in their
+    parameter's range), and the others with the reason each is refused: checked before a value
+    is used outside the registry (explicit laws built for stored or ``--set`` weights)."""
+    registry, names = Registry(), set(names)
+    kept: dict[str, float] = {}
+    refused: dict[str, str] = {}
+    for name, value in values.items():
+        error = (f"not {what} (one of {', '.join(sorted(names))})" if name not in names
+                 else registry.set(name, value))
+        if error is None:
+            kept[name] = value
+        else:
+            refused[name] = error
+    return kept, refused
+
+
 #: the wind estimators by EST_TYPE value (``companion.core.Core`` switches them)
 EST_TYPES = ("mhe", "kf")
 
