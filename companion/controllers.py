@@ -18,8 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.flight.autopilot import Autopilot, Setpoint
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.pid_autopilot import PidAutopilot, PidTrim
+from companion.flight.state import state_and_wind
 from companion.measure import Measurements
 from companion.navigator import NavState
 
@@ -29,11 +31,7 @@ class MpcController:
     name = "mpc"
 
     def __init__(self, autopilot=None) -> None:
-        from companion.flight.autopilot import Autopilot, Setpoint
-        from companion.flight.state import state_and_wind
         self.autopilot = autopilot if autopilot is not None else Autopilot.load()
-        # looked up once: a function-level import costs about a microsecond every step
-        self._setpoint, self._state_and_wind = Setpoint, state_and_wind
 
     def metadata(self) -> dict[str, Any]:
         """Controller hashes, region counts and build times for the log's ``controllers`` record."""
@@ -48,12 +46,12 @@ class MpcController:
 
     def step(self, dt: float, meas: Measurements, nav: NavState, setpoint: GuidanceOutput,
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
-        state, wind_body = self._state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
-                                                nav.altitude, wind_ned)
-        cmd = self.autopilot.step(state, self._setpoint(airspeed=setpoint.airspeed,
-                                                        altitude=setpoint.altitude,
-                                                        climb_rate=setpoint.climb_rate,
-                                                        bank=setpoint.lateral.bank), wind_body)
+        state, wind_body = state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
+                                          nav.altitude, wind_ned)
+        cmd = self.autopilot.step(state, Setpoint(airspeed=setpoint.airspeed,
+                                                  altitude=setpoint.altitude,
+                                                  climb_rate=setpoint.climb_rate,
+                                                  bank=setpoint.lateral.bank), wind_body)
         return [float(c) for c in cmd.controls], cmd.records()
 
 

@@ -320,22 +320,18 @@ class Axis:
         #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
         #: from the last region, the table scan when it finds none (faster here than the tree)
         self.evaluate = solution.hinted("table")
-        #: (mpc, its online twin, their weights) when retuned to weights the explicit law was
-        #: not built for
+        #: (the online twin of the MPC, its weights) when retuned to weights the explicit law
+        #: was not built for (the twin's ``mpc`` is that MPC)
         self.retuned: tuple | None = None
 
-    def retune(self, weights: tuple | None, build: Callable[[], Any] | None = None) -> bool:
+    def retune(self, weights: tuple | None, build: Callable[[], Any]) -> bool:
         """Solve every step online with the MPC ``build()`` makes for ``weights`` (other
         weights than the explicit law's, which holds only for its own); None: the explicit law
         again. True if that changed this axis's law or weights (``build`` is called then only)."""
         from companion.theory.mpc import OnlineMPC
-        if weights == (None if self.retuned is None else self.retuned[2]):
+        if weights == (None if self.retuned is None else self.retuned[1]):
             return False
-        if weights is None:
-            self.retuned = None
-        else:
-            mpc = build()
-            self.retuned = (mpc, OnlineMPC(mpc), weights)
+        self.retuned = None if weights is None else (OnlineMPC(build()), weights)
         self._hint = -1
         return True
 
@@ -350,7 +346,8 @@ class Axis:
         finite = math.isfinite(theta.dot(self._zero_theta))
         mpc = self.mpc
         if self.retuned is not None:               # other weights: online, every step
-            mpc, twin, _ = self.retuned
+            twin = self.retuned[0]
+            mpc = twin.mpc
             z, region = (twin.solve(theta) if finite else None), -1
         else:
             z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
@@ -448,7 +445,8 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
 class Autopilot:
     """See the module docstring. Construct with :meth:`load` (or :meth:`build`)."""
 
-    def __init__(self, model, cfg: AutopilotConfig, lon: Axis, lat: Axis, info: BuildInfo):
+    def __init__(self, model, cfg: AutopilotConfig, lon: Axis, lat: Axis, info: BuildInfo,
+                 base: AutopilotConfig | None = None):
         self.model, self.config, self.lon, self.lat, self.info = model, cfg, lon, lat, info
         self.dt = model.dt
         self._ix = {name: model.states.index(name) for name in STATE_NAMES}
@@ -456,8 +454,9 @@ class Autopilot:
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
-        #: the config the MPC_* multipliers scale (the build's ``cfg`` is it scaled at load)
-        self.base = cfg
+        #: the config the MPC_* multipliers scale (``cfg`` is it scaled, when built for stored
+        #: weights: :meth:`load`)
+        self.base = base or cfg
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
@@ -473,9 +472,7 @@ class Autopilot:
         cfg = scaled_weights(base, weights or {})
         model = LinearModel.load(model_path or DEFAULT_MODEL)
         lon, lat, info = _axes(model, cfg, cache, force, log or sys.stderr)
-        ap = cls(model, cfg, lon, lat, info)
-        ap.base = base
-        return ap
+        return cls(model, cfg, lon, lat, info, base)
 
     def retune(self, multipliers: dict[str, float]) -> dict[str, str]:
         """Scale :attr:`base`'s weights by the GCS's ``MPC_*`` multipliers (:data:`WEIGHT_PARAMS`).

@@ -150,7 +150,7 @@ class WindEstimate:
         return self.status == "fallback"
 
 
-def _dcm_rows(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
+def dcm_rows(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
     """The rows of :func:`euler_to_dcm` as plain floats."""
     cf, sf = math.cos(roll), math.sin(roll)
     ct, st = math.cos(pitch), math.sin(pitch)
@@ -162,7 +162,7 @@ def _dcm_rows(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float
 
 def euler_to_dcm(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body -> NED rotation matrix R(phi, theta, psi) (z-y-x Euler angles, rad)."""
-    return np.array(_dcm_rows(roll, pitch, yaw))
+    return np.array(dcm_rows(roll, pitch, yaw))
 
 
 def true_airspeed(diff_pressure_pa: float, abs_pressure_pa: float, temperature_k: float) -> float:
@@ -185,7 +185,7 @@ def air_velocity_ned(airspeed: float, roll: float, pitch: float, yaw: float,
     Va A sin(a - d) = v_D with A = hypot(sin theta, cos theta cos phi), d = atan2(sin theta,
     cos theta cos phi); a is clipped to [-0.3, 0.5] rad. ``solve_alpha=False``: a = 0.
     """
-    R = _dcm_rows(roll, pitch, yaw)
+    R = dcm_rows(roll, pitch, yaw)
     if not solve_alpha:
         return np.array([r[0] * airspeed for r in R]), 0.0
     s, c = math.sin(pitch), math.cos(pitch) * math.cos(roll)
