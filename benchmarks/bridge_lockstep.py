@@ -32,7 +32,6 @@ the sum of the parts is the price of switching processes every frame (caches ref
 from __future__ import annotations
 
 import argparse
-import gc
 import os
 import re
 import select
@@ -73,19 +72,9 @@ def free_running(frames: int) -> list[tuple[str, float, float]]:
 def lockstep(duration_s: float, controls, spin_s: float = DEFAULT_SPIN_S
              ) -> tuple[float, float, int, float, float]:
     """(wall frames/s, CPU frames/s, frames answered, bridge and client CPU us a frame) of one
-    lockstep run, both sides spinning ``spin_s`` of each wait (``contract.wait``; 0: sleeping)."""
-    # what the calling process already holds is kept out of the garbage collector's scans during
-    # the run: a client in a big process (mpflight bench) then pays for its own objects only,
-    # as in a fresh process (measured: 52x in the bench process otherwise, 89x alone)
-    gc.collect()
-    gc.freeze()
-    try:
-        return _lockstep(duration_s, controls, spin_s)
-    finally:
-        gc.unfreeze()
-
-
-def _lockstep(duration_s: float, controls, spin_s: float) -> tuple[float, float, int, float, float]:
+    lockstep run, both sides spinning ``spin_s`` of each wait (``contract.wait``; 0: sleeping).
+    Run it in a fresh process, as ``mpflight bench`` does: a client inside a big process pays
+    for that process's objects (docs/bridge.md)."""
     from sim_bridge.frames import frame_time_us
     from sim_bridge.lockstep_client import LockstepClient
 

@@ -114,8 +114,8 @@ def flight_calls(path: str) -> tuple[list[tuple], float]:
                 if m.direction == "out" and m.peer == "bridge":
                     calls.append(("drain",))
             continue
-        schema = orjson.loads(m.schema.data) if m.schema is not None else None
-        calls.append(("topic", m.topic, m.schema.name, m.json(), m.log_time_ns, schema))
+        calls.append(("topic", m.topic, m.schema.name, m.json(), m.log_time_ns,   # every topic
+                      orjson.loads(m.schema.data)))                             # has a schema
     return calls, reader.info.duration_s
 
 

@@ -3,7 +3,7 @@
 A datagram from the bridge or a GCS is almost always nothing but whole, unsigned MAVLink 2
 frames. Such a datagram is cut by the frames' length bytes and each frame decoded on its own,
 skipping the byte parser's per-byte bookkeeping. A frame of a known message id is decoded by
-:class:`PlainV2Codec`: the CRC checked with fastcrc as :func:`crc_ok` checks it, the payload
+:class:`PlainV2Codec`: the CRC checked with fastcrc (:func:`frame_crc`'s checksum), the payload
 unpacked by the pymavlink message class's own ``unpacker`` (zero-extended when a MAVLink 2
 sender truncated it), and the message object filled in without pymavlink's generic
 ``MAVLink.decode`` (which builds lists, slices and checks per call); the object is the one
@@ -14,9 +14,10 @@ Anything else (signed frames, MAVLink 1, garbage, a frame that fails its CRC) re
 and the caller gives the whole datagram to pymavlink's robust byte parser, so malformed input is
 judged and counted exactly as pymavlink judges it.
 
-Encoding: :meth:`PlainV2Codec.pack` frames a payload packed by a message class's ``unpacker`` as
-pymavlink's ``msg.pack(mav)`` would (trailing zeros stripped, header, CRC) and returns the frame
-and the message object pymavlink's encode + pack leaves behind, for the log.
+Encoding: :meth:`PlainV2Codec.frame` frames a payload packed by a message class's ``unpacker``
+as pymavlink's ``msg.pack(mav)`` would (trailing zeros stripped, header, CRC): the bridge's
+encoder; :meth:`PlainV2Codec.pack` also returns the message object pymavlink's encode + pack
+leaves behind, for the companion's log. Both sides frame and unframe MAVLink 2 here only.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc", "crc_ok",
+__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc",
            "PlainV2Codec", "codec"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
@@ -111,26 +112,31 @@ class PlainV2Codec:
 
     def _reference(self) -> mavlink2.MAVLink_message:
         """A zero-payload frame of the class decoded by pymavlink (its attributes, in order)."""
-        head = bytes((_MAGIC, self.size, 0, 0, 0, 0, 0, self.msg_id & 0xFF,
-                      self.msg_id >> 8 & 0xFF, self.msg_id >> 16))
-        payload = bytes(self.size)
-        frame = head + payload + _CRC.pack(frame_crc(head[1:] + payload, self.extra[0]))
-        return mavlink2.MAVLink(None).decode(bytearray(frame))
+        return mavlink2.MAVLink(None).decode(bytearray(self.frame(mavlink2.MAVLink(None),
+                                                                  bytes(self.size))))
+
+    def unpack(self, frame: bytes) -> tuple | None:
+        """The payload values of one plain MAVLink 2 frame of this class, wire order, arrays
+        flat (``cls.unpacker``'s tuple, as ``MAVLink.decode`` unpacks it: a payload cut by the
+        sender zero-padded back), or None when the frame's CRC is wrong."""
+        end = len(frame) - 2
+        if mcrf4xx(frame[1:end] + self.extra, 0xFFFF) != frame[end] | frame[end + 1] << 8:
+            return None
+        if end - _HEADER_LEN >= self.size:
+            return self.unpack_from(frame, _HEADER_LEN)
+        return self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)   # trailing zeros back
 
     def decode(self, frame: bytes) -> mavlink2.MAVLink_message | None:
         """The message of one plain MAVLink 2 frame of this class (as ``MAVLink.decode(
         bytearray(frame))`` gives it), or None when its CRC is wrong."""
-        end = len(frame) - 2
-        crc = frame[end] | frame[end + 1] << 8
-        if mcrf4xx(frame[1:end] + self.extra, 0xFFFF) != crc:
+        t = self.unpack(frame)
+        if t is None:
             return None
-        if end - _HEADER_LEN >= self.size:
-            t = self.unpack_from(frame, _HEADER_LEN)
-        else:   # MAVLink 2 senders strip trailing zeros: put them back
-            t = self.unpack_from(frame[:end] + self.pad, _HEADER_LEN)
+        end = len(frame) - 2
         msgbuf = bytearray(frame)
-        return self._message(self.values(t), msgbuf, msgbuf[6:end], crc, frame[1], frame[4],
-                             frame[5], frame[6], frame[3])
+        return self._message(self.values(t), msgbuf, msgbuf[6:end],
+                             frame[end] | frame[end + 1] << 8, frame[1], frame[4], frame[5],
+                             frame[6], frame[3])
 
     def _message(self, values, msgbuf: bytearray, payload, crc: int, mlen: int, seq: int,
                  system: int, component: int, compat_flags: int = 0) -> mavlink2.MAVLink_message:
@@ -147,27 +153,33 @@ class PlainV2Codec:
         d["_header"], d["_payload"], d["_msgbuf"], d["_crc"] = header, payload, msgbuf, crc
         return m
 
+    def frame(self, mav: mavlink2.MAVLink, payload: bytes) -> bytes:
+        """The MAVLink 2 frame of a payload packed by the class's ``unpacker`` (all of it, wire
+        order), from ``mav``'s system, component and sequence number, which it then advances:
+        byte for byte pymavlink's ``msg.pack(mav)`` (trailing zeros stripped, CRC-16/MCRF4XX
+        over header and payload plus the CRC extra). Unsigned ``mav`` only."""
+        if mav.signing.sign_outgoing:
+            raise ValueError("contract.framing does not sign: use pymavlink's pack")
+        payload = payload.rstrip(b"\0") or payload[:1]
+        seq, msg_id = mav.seq, self.msg_id
+        mav.seq = (seq + 1) % 256
+        body = bytes((len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFF,
+                      msg_id >> 8 & 0xFF, msg_id >> 16)) + payload
+        return _MAGIC_BYTE + body + _CRC.pack(mcrf4xx(body + self.extra, 0xFFFF))
+
     def pack(self, mav: mavlink2.MAVLink, payload: bytes,
              values) -> tuple[bytes, mavlink2.MAVLink_message]:
-        """(frame, message) of a payload packed by the class's ``unpacker`` (all of it, wire
-        order) whose field values are ``values`` (``cls.fieldnames`` order): byte for byte and
-        attribute for attribute what ``pack(mav, cls(*values))`` of ``companion.link.wire``
-        gives, and like it advances ``mav``'s sequence number and counters. Unsigned ``mav``
-        only."""
-        if mav.signing.sign_outgoing:
-            raise ValueError("PlainV2Codec.pack does not sign: use pymavlink's pack")
-        payload = payload.rstrip(b"\0") or payload[:1]
-        seq, plen, msg_id = mav.seq, len(payload), self.msg_id
-        system, component = mav.srcSystem, mav.srcComponent
-        body = bytes((plen, 0, 0, seq, system, component, msg_id & 0xFF, msg_id >> 8 & 0xFF,
-                      msg_id >> 16)) + payload
-        crc = mcrf4xx(body + self.extra, 0xFFFF)
-        frame = _MAGIC_BYTE + body + _CRC.pack(crc)
-        mav.seq = (seq + 1) % 256
+        """(frame, message) of :meth:`frame` whose field values are ``values``
+        (``cls.fieldnames`` order): byte for byte and attribute for attribute what
+        ``pack(mav, cls(*values))`` of ``companion.link.wire`` gives, and like it advances
+        ``mav``'s sequence number and counters."""
+        frame = self.frame(mav, payload)
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(frame)
-        return frame, self._message(values, bytearray(frame), payload, crc, plen, seq, system,
-                                    component)
+        end = len(frame) - 2
+        return frame, self._message(values, bytearray(frame), frame[10:end],
+                                    frame[end] | frame[end + 1] << 8, frame[1], frame[4],
+                                    frame[5], frame[6])
 
 
 _CODECS: dict[int, PlainV2Codec | None] = {}
@@ -222,10 +234,3 @@ def frame_crc(body: bytes, crc_extra: int) -> int:
     """MAVLink's checksum of a frame: CRC-16/MCRF4XX (X.25, initial 0xFFFF) over ``body`` (the
     header after the magic byte, then the payload) followed by the message's CRC extra byte."""
     return mcrf4xx(body + bytes((crc_extra,)), 0xFFFF)
-
-
-def crc_ok(frame: bytes, crc_extra: int) -> bool:
-    """True if a plain MAVLink 2 frame (one of :func:`split_plain_v2`'s) carries the checksum
-    of its bytes for a message with ``crc_extra``: what pymavlink's decode checks first."""
-    end = len(frame) - 2
-    return frame_crc(frame[1:end], crc_extra) == frame[end] | frame[end + 1] << 8

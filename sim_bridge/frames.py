@@ -131,8 +131,8 @@ class FrameEncoder:
         t_us = frame_time_us(k, self.fs)
         s = state
         suite = self.suite
-        gx, gy, gz = gyro = suite.imu.gyro.measure((s.p, s.q, s.r))
-        accel = suite.imu.accel.measure((s.ax, s.ay, s.az))
+        gyro, accel = suite.imu.measure((s.p, s.q, s.r), (s.ax, s.ay, s.az))
+        gx, gy, gz = gyro
         suite.gnss.push(s.lat_rad, s.lon_rad, s.alt_m, (s.vn, s.ve, s.vd))
         flags = IMU_FLAGS
         if k >= self._next_due:

@@ -7,7 +7,8 @@ payload bytes of every message it receives, per message type, to compare runs by
 
 Unless it keeps messages or has an ``on_message`` callback it is lean, as a peer that needs only
 each frame's time would be: it walks the datagram's MAVLink 2 frames by their length bytes and,
-of the HIL_SENSOR frames only, checks the CRC and reads ``time_usec`` (the payload's first field);
+of the HIL_SENSOR frames only, checks the CRC and reads ``time_usec`` (the payload's first field,
+``contract.framing.PlainV2Codec.unpack``);
 a datagram it cannot walk exactly (a bad length, garbage) goes to the full parser. The answer
 is packed with the bridge's encoder (``sim_bridge.mavlink_io.encode_values``: the bytes
 pymavlink's ``pack`` gives).
@@ -16,13 +17,12 @@ from __future__ import annotations
 
 import select
 import socket
-import struct
 import time
 from collections import defaultdict
 from typing import Callable, NamedTuple, Sequence
 
 import contract.mavlink as contract
-from contract.framing import crc_ok, split_plain_v2
+from contract.framing import codec, split_plain_v2
 from contract.wait import DEFAULT_SPIN_S, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_bridge.mavlink_io import encode_values
@@ -30,10 +30,8 @@ from sim_bridge.mavlink_io import encode_values
 __all__ = ["LockstepClient", "hil_sensor_frames"]
 
 _HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
-_HIL_SENSOR_CRC_EXTRA = mavlink2.MAVLink_hil_sensor_message.crc_extra
+_HIL_SENSOR = codec(_HIL_SENSOR_ID)
 _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
-#: time_usec, HIL_SENSOR's first payload field (a trailing-zero cut payload is padded back)
-_TIME_USEC = struct.Struct("<Q")
 
 
 def hil_sensor_frames(data: bytes) -> list[bytes] | None:
@@ -110,9 +108,9 @@ class LockstepClient:
         whose CRC holds; a corrupted frame has nothing to answer)."""
         if not (self.keep or self.on_message):
             frames = hil_sensor_frames(data)
-            if frames is not None:
-                return [SensorStamp(_TIME_USEC.unpack_from(f[10:-2] + bytes(8))[0])
-                        for f in frames if crc_ok(f, _HIL_SENSOR_CRC_EXTRA)]
+            if frames is not None:   # time_usec is HIL_SENSOR's first payload field
+                return [SensorStamp(t[0]) for t in map(_HIL_SENSOR.unpack, frames)
+                        if t is not None]
         return parser.parse_buffer(data) or []
 
     def serve(self, until_usec: int | None = None, idle_timeout_s: float = 5.0) -> None:

@@ -8,8 +8,8 @@ an id this dialect does not know count as ``unknown``; both are dropped, never r
 
 Speed (the lockstep loop exchanges one datagram each way per physics frame): messages are framed
 by :func:`encode`, which gives exactly the bytes of pymavlink's ``msg.pack(mav)`` (its message
-classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC) without pymavlink's per-call
-header object and buffer copies, about 5x faster. A datagram that is one HIL_ACTUATOR_CONTROLS
+classes' payload layout and CRC extra, fastcrc's MCRF4XX CRC: ``contract.framing``'s codec, the
+companion's too) without pymavlink's per-call header object and buffer copies, about 5x faster. A datagram that is one HIL_ACTUATOR_CONTROLS
 frame (every lockstep answer) is CRC-checked and unpacked with the message's struct
 (:func:`decode_actuator_controls`, a quarter of pymavlink's decode); any other datagram of plain
 MAVLink 2 frames is cut by length and decoded frame by frame by the lean decoder of
@@ -22,23 +22,17 @@ from __future__ import annotations
 import operator
 import select
 import socket
-import struct
 from dataclasses import dataclass, fields
 from typing import Callable, NamedTuple
 
 import contract.mavlink as contract  # sets MAVLINK20 before pymavlink is imported
-from contract.framing import crc_ok, decode_plain_v2, frame_crc
+from contract.framing import codec, decode_plain_v2
 from contract.mavlink import parse_address  # noqa: F401  (re-exported for the bridge CLI)
 from contract.wait import wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkCounters", "MavlinkLink", "parse_address", "mavlink2", "encode", "encode_values",
            "ActuatorControls", "decode_actuator_controls"]
-
-_MAGIC_V2 = bytes((mavlink2.PROTOCOL_MARKER_V2,))
-#: the header after the magic byte: len, incompat (0), compat (0), seq, sys, comp, id (24 bit)
-_HEADER = struct.Struct("<B2xBBBHB")
-_CRC = struct.Struct("<H")
 
 
 def _payload_values(cls: type) -> Callable[[mavlink2.MAVLink_message], tuple] | None:
@@ -88,21 +82,13 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
     """The MAVLink 2 frame of a ``cls`` message whose payload values are ``values`` in wire
     order, arrays flattened (``cls.ordered_fieldnames``; for HIL_SENSOR, ATTITUDE and
     HIL_STATE_QUATERNION that is the constructor's order): :func:`encode` without building the
-    message object. Unsigned ``mav`` only."""
-    if mav.signing.sign_outgoing:
-        raise ValueError("encode_values does not sign: use encode")
-    payload = cls.unpacker.pack(*values).rstrip(b"\0") or b"\0"
-    seq = mav.seq
-    mav.seq = (seq + 1) & 0xFF
-    msg_id = cls.id
-    body = _HEADER.pack(len(payload), seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
-                        msg_id >> 16) + payload
-    return _MAGIC_V2 + body + _CRC.pack(frame_crc(body, cls.crc_extra))
+    message object (``contract.framing.PlainV2Codec.frame``). Unsigned ``mav`` only."""
+    return codec(cls.id).frame(mav, cls.unpacker.pack(*values))
 
 
 _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 _ACTUATORS_ID = bytes((_ACTUATORS.id & 0xFF, (_ACTUATORS.id >> 8) & 0xFF, _ACTUATORS.id >> 16))
-_ACTUATORS_SIZE = _ACTUATORS.unpacker.size
+_ACTUATORS_CODEC = codec(_ACTUATORS.id)
 
 
 class ActuatorControls(NamedTuple):
@@ -121,15 +107,14 @@ class ActuatorControls(NamedTuple):
 def decode_actuator_controls(data: bytes) -> ActuatorControls | None:
     """The HIL_ACTUATOR_CONTROLS in ``data`` if ``data`` is exactly one plain (unsigned)
     MAVLink 2 frame of it whose CRC checks, as every lockstep answer is; else None (anything
-    else goes to pymavlink). The payload is read as pymavlink's decode reads it: cut or
-    zero-padded to the message's size, unpacked with the message's struct (wire order
-    time_usec, flags, controls[16], mode)."""
-    n = len(data)
-    if (n < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2 or data[2] or data[1] + 12 != n
-            or data[7:10] != _ACTUATORS_ID or not crc_ok(data, _ACTUATORS.crc_extra)):
+    else goes to pymavlink). The payload is read as pymavlink's decode reads it
+    (``contract.framing.PlainV2Codec.unpack``: wire order time_usec, flags, controls[16],
+    mode)."""
+    if (len(data) < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2 or data[2]
+            or data[1] + 12 != len(data) or data[7:10] != _ACTUATORS_ID):
         return None
-    v = _ACTUATORS.unpacker.unpack(data[10:n - 2].ljust(_ACTUATORS_SIZE, b"\0")[:_ACTUATORS_SIZE])
-    return ActuatorControls(v[0], list(v[2:18]), v[18], v[1])
+    v = _ACTUATORS_CODEC.unpack(data)
+    return None if v is None else ActuatorControls(v[0], list(v[2:18]), v[18], v[1])
 
 
 @dataclass

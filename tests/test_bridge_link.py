@@ -177,10 +177,11 @@ def test_received_answers_and_corruptions_are_what_pymavlink_makes_of_them(pair)
             assert len(got) == len(want), data.hex()
             for a, b in zip(got, want):
                 _same(a, b)
-            fast += len(got) == 1 and isinstance(got[0], ActuatorControls)
-            plain += decode_plain_v2(mavlink2.MAVLink(None), data) is not None
+            took_fast = len(got) == 1 and isinstance(got[0], ActuatorControls)
+            fast += took_fast
+            plain += not took_fast and decode_plain_v2(mavlink2.MAVLink(None), data) is not None
     assert fast >= 150                            # the unchanged answers took the fast path
-    assert plain > fast                           # and two answers in one datagram the plain one
+    assert plain > 0                              # and datagrams of several answers were checked
 
 
 @settings(max_examples=300, derandomize=True, deadline=None)
