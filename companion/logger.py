@@ -59,6 +59,9 @@ VERSIONS_METADATA = "versions"
 LOG_FORMAT_VERSION = "1"
 
 COMPRESSIONS = ("zstd", "lz4", "none")
+#: zstd level of the foxglove writer's chunks: level 1 costs about a quarter less CPU a message
+#: than zstd's default 3 and compresses the log's JSON as well (docs/log.md)
+ZSTD_LEVEL = 1
 
 #: names of the MAVLink header fields added to every decoded message
 HEADER_FIELDS = ("_sysid", "_compid", "_seq")
@@ -368,7 +371,8 @@ class FoxgloveMcapWriter:
 
         codec = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[compression]
         options = MCAPWriteOptions(compression=codec, profile="", chunk_size=chunk_size,
-                                   compression_threads=0)
+                                   compression_threads=0,
+                                   compression_level=ZSTD_LEVEL if compression == "zstd" else 0)
         self._foxglove = foxglove
         self._context = foxglove.Context()
         self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
@@ -459,26 +463,39 @@ WRITERS: dict[str, Callable[..., McapSink]] = {"foxglove": FoxgloveMcapWriter,
 
 
 # ---------------------------------------------------------------------------------- the log
-#: what the log caches per (direction, peer, message name): the raw channel's writer, the decoded
-#: channel's (None for frames logged raw only) and the message type's payload builder
-_Route = tuple[Emit, Emit | None, _MavlinkType | None]
+#: ``write(raw, msg, time_ns)`` of one (direction, peer, message name): the raw frame, then its
+#: decoded JSON (frames logged raw only: the raw frame alone); and the MCAP messages it writes
+Write = Callable[[bytes, Any, int], None]
+_Route = tuple[Write, int]
 
 
 _dumps = orjson.dumps
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
-def _write_mavlink(route: _Route, raw: bytes, msg: Any, time_ns: int) -> None:
-    """The raw frame, then its decoded JSON (if the route has a decoded channel)."""
-    raw_channel, channel, mtype = route
-    raw_channel(raw, time_ns)
-    if channel is not None:
-        payload = mtype.payload(msg, raw)
+def _route_writer(raw_channel: Emit, channel: Emit | None, mtype: _MavlinkType | None) -> Write:
+    """The ``write(raw, msg, time_ns)`` of a route (one closure: a logged MAVLink message costs
+    one Python call besides the payload builder and the two MCAP writes)."""
+    if channel is None:
+        def write_raw(raw: bytes, msg: Any, time_ns: int) -> None:
+            raw_channel(raw, time_ns)
+        return write_raw
+    payload = mtype.payload
+
+    def write(raw: bytes, msg: Any, time_ns: int) -> None:
+        raw_channel(raw, time_ns)
+        fields = payload(msg, raw)
         try:   # encode_json's call, inlined on this path (every MAVLink message)
-            data = _dumps(payload, default=_json_default, option=_NUMPY)
+            data = _dumps(fields, default=_json_default, option=_NUMPY)
         except orjson.JSONEncodeError:
-            data = encode_json(payload)   # raises its clear TypeError
+            data = encode_json(fields)   # raises its clear TypeError
         channel(data, time_ns)
+    return write
+
+
+def _emit(channel: Emit, data: bytes, time_ns: int) -> None:
+    """A queued write of an encoded message (the pending entries' common shape)."""
+    channel(data, time_ns)
 
 
 class FlightLog:
@@ -546,7 +563,9 @@ class FlightLog:
         self._last_flush = clock()
         self._closed = False
         self._defer = defer
-        self._pending: list[tuple[Callable[..., None], tuple]] = []
+        #: deferred writes ``(fn, a, b, time_ns)``, carried out as ``fn(a, b, time_ns)``
+        self._pending: list[tuple[Callable[[Any, Any, int], None], Any, Any, int]] = []
+        self._truth_topics: dict[str, tuple[str, str]] = {}
         self.metadata(RUN_METADATA, metadata)
         self.metadata(VERSIONS_METADATA, software_versions())
         self._sink.flush()   # header and metadata survive even a kill before the first chunk
@@ -606,16 +625,6 @@ class FlightLog:
         return channel, mtype
 
     # -- writing
-    def _add(self, emit: Emit, time_ns: int, data: bytes) -> None:
-        self._sequence += 1
-        self._last_time_ns = time_ns
-        if self._defer:
-            self._pending.append((emit, (data, time_ns)))
-            if len(self._pending) >= MAX_PENDING:
-                self.drain()
-        else:
-            emit(data, time_ns)
-
     def drain(self) -> None:
         """Carry out the queued writes (``defer``), in call order; then flush if due."""
         if self._pending:
@@ -624,8 +633,8 @@ class FlightLog:
 
     def _write_pending(self) -> None:
         pending, self._pending = self._pending, []
-        for write, args in pending:
-            write(*args)
+        for write, a, b, time_ns in pending:
+            write(a, b, time_ns)
 
     def _after_write(self) -> None:
         if self._flush_interval is not None and self._clock() - self._last_flush >= self._flush_interval:
@@ -650,28 +659,29 @@ class FlightLog:
             route = self._mavlink_route(direction, peer, msg, name)
         if type(raw) is not bytes:
             raw = bytes(raw)
-        self._sequence += 1 if route[1] is None else 2
+        write, count = route
+        self._sequence += count
         self._last_time_ns = time_ns
         if self._defer:
             pending = self._pending
-            pending.append((_write_mavlink, (route, raw, msg, time_ns)))
+            pending.append((write, raw, msg, time_ns))
             if len(pending) >= MAX_PENDING:
                 self.drain()
             return
-        _write_mavlink(route, raw, msg, time_ns)
+        write(raw, msg, time_ns)
         self._after_write()
 
     def _mavlink_route(self, direction: str, peer: str, msg: Any, name: str) -> _Route:
-        """(raw channel, decoded channel, field cache) of a message name on one link, registered
-        on first use; decoded channel None for frames logged raw only (those of no message,
-        BAD_DATA, UNKNOWN_<id>: the latter are not cached, their names being unbounded)."""
+        """(writer, MCAP messages a call writes) of a message name on one link, registered on
+        first use (:func:`_route_writer`); raw only for frames of no message, BAD_DATA and
+        UNKNOWN_<id> (the latter not cached, their names being unbounded)."""
         raw_channel = self._raw_channel(direction, peer)
         if not name or name == "BAD_DATA" or name.startswith("UNKNOWN_"):
-            route: _Route = (raw_channel, None, None)
+            route: _Route = (_route_writer(raw_channel, None, None), 1)
             if name.startswith("UNKNOWN_"):
                 return route
         else:
-            route = (raw_channel, *self._mavlink_channel(direction, peer, msg))
+            route = (_route_writer(raw_channel, *self._mavlink_channel(direction, peer, msg)), 2)
         self._mav_routes[(direction, peer, name)] = route
         return route
 
@@ -683,10 +693,13 @@ class FlightLog:
         inferred from this first payload (:func:`infer_json_schema`); later payloads are not
         checked against it. ``time_ns`` is simulation time in ns.
         """
-        try:
-            data = encode_json(payload)
-        except TypeError as exc:
-            raise TypeError(f"topic {name}: {exc}") from None
+        try:   # encode_json's call, inlined (about 230 internal messages a simulated second)
+            data = _dumps(payload, default=_json_default, option=_NUMPY)
+        except orjson.JSONEncodeError:
+            try:
+                data = encode_json(payload)   # raises its clear TypeError
+            except TypeError as exc:
+                raise TypeError(f"topic {name}: {exc}") from None
         time_ns = int(time_ns)
         if not 0 <= time_ns <= MAX_TIME_NS:
             raise _bad_time(f"topic {name}", time_ns)
@@ -698,8 +711,15 @@ class FlightLog:
                                         else infer_json_schema(payload), name)
             channel = self._sink.channel(name, JSON_ENCODING, schema_id, {})
             self._topic_channels[name] = channel
-        self._add(channel, time_ns, data)
-        if not self._defer:
+        self._sequence += 1
+        self._last_time_ns = time_ns
+        if self._defer:
+            pending = self._pending
+            pending.append((_emit, channel, data, time_ns))
+            if len(pending) >= MAX_PENDING:
+                self.drain()
+        else:
+            channel(data, time_ns)
             self._after_write()
 
     def truth(self, name: str, payload: Mapping[str, Any], time_ns: int, *,
@@ -708,9 +728,12 @@ class FlightLog:
 
         Truth is for evaluation only: the companion must never read it back for control.
         """
-        name = name.strip("/")
-        self.topic(f"/truth/{name}", schema_name or "mpflight.truth." + name.replace("/", "."),
-                   payload, time_ns, schema=schema)
+        names = self._truth_topics.get(name)
+        if names is None:
+            bare = name.strip("/")
+            names = self._truth_topics[name] = (f"/truth/{bare}",
+                                                "mpflight.truth." + bare.replace("/", "."))
+        self.topic(names[0], schema_name or names[1], payload, time_ns, schema=schema)
 
     def location(self, topic: str, lat_deg: float, lon_deg: float, alt_m: float, time_ns: int,
                  *, frame_id: str = "wgs84", covariance_enu_m2: list[float] | None = None,
