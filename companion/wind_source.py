@@ -2,7 +2,8 @@
 
 Per frame the core hands over the latest measurements and which messages arrived: a new pitot
 sample (HIL_SENSOR with the differential-pressure bit of ``fields_updated``) goes in with
-``on_pressures``, an ATTITUDE with ``on_attitude`` (angles and rates: the rates drive the roll
+``on_airspeed`` (the airspeed ``companion.measure`` computed from its pressures, as
+``on_pressures`` would), an ATTITUDE with ``on_attitude`` (angles and rates: the rates drive the roll
 gate, ``WindConfig.gate_roll_rate``), a HIL_GPS fix with ``on_gps``, all stamped
 with the frame's simulation time (the bridge stamps a frame's messages with the frame's time).
 """
@@ -43,7 +44,8 @@ class EstimatorWindSource:
         t = meas.time_us * 1e-6
         est = self.estimator
         if meas.fields_updated & DIFF_PRESSURE_UPDATED:
-            est.on_pressures(t, meas.diff_pressure_pa, meas.abs_pressure_pa, meas.temperature_k)
+            # meas.airspeed_mps is on_pressures' true_airspeed of the same three values
+            est.on_airspeed(t, meas.airspeed_mps)
         if "ATTITUDE" in kinds and meas.attitude is not None:
             est.on_attitude(t, *meas.attitude, meas.attitude_rates)   # rates: the roll gate
         if "HIL_GPS" in kinds and meas.gps is not None:

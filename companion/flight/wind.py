@@ -444,10 +444,12 @@ class WindEstimator:
 
     def on_airspeed(self, t_s: float, airspeed_mps: float) -> None:
         """A true-airspeed sample (m/s) at simulation time ``t_s``."""
-        if not (math.isfinite(t_s) and math.isfinite(airspeed_mps)) or _older(self._tas, t_s):
+        tas = self._tas
+        if not (math.isfinite(t_s) and math.isfinite(airspeed_mps)) or (
+                tas and t_s < tas[-1][0]):   # _older, inlined: a sample every frame
             self.diagnostics.rejected += 1
             return
-        self._tas.append((t_s, airspeed_mps))
+        tas.append((t_s, airspeed_mps))
 
     def on_controls(self, t_s: float, controls) -> None:
         """The actuator command sent at ``t_s`` (contract controls [ail, elev, rud, thr]); only
@@ -467,12 +469,13 @@ class WindEstimator:
         model). Also processes fixes whose averaging window is complete and predicts through
         dropouts."""
         isfinite = math.isfinite
-        if not (isfinite(t_s) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)) or _older(
-                self._att, t_s):
+        att = self._att
+        if not (isfinite(t_s) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)) or (
+                att and t_s < att[-1][0]):   # _older, inlined: 50 samples a second
             self.diagnostics.rejected += 1
             return
         p, q, r = rates
-        self._att.append((t_s, roll, pitch, yaw, float(p), float(q), float(r)))
+        att.append((t_s, roll, pitch, yaw, float(p), float(q), float(r)))
         self._attitude = (roll, pitch, yaw)
         self._process(t_s)
 
@@ -501,7 +504,11 @@ class WindEstimator:
 
     # -- the steps -------------------------------------------------------------------------
     def _process(self, now: float) -> None:
-        half = 0.5 * self.config.gnss_period_s
+        c = self.config
+        half = 0.5 * c.gnss_period_s
+        if not self._pending and (self._t_step is None or now - c.gnss_latency_s - half
+                                  - self._t_step <= 1.5 * c.gnss_period_s):
+            return   # nothing waits and no period was missed (_catch_up's test): most samples
         while self._pending:
             fix = self._pending[0]
             ready = self._att and self._att[-1][0] >= fix.t_meas + half - 1e-9

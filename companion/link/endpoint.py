@@ -36,6 +36,11 @@ class Received(NamedTuple):
     addr: Address
 
 
+#: ``_new_tuple(Received, (raw, msg, addr))``: what ``Received(raw, msg, addr)`` does, without
+#: the Python frame of the named tuple's generated ``__new__`` (once a frame)
+_new_tuple = tuple.__new__
+
+
 def _classify(bad: Message) -> str:
     reason = str(getattr(bad, "reason", ""))
     if "CRC" in reason:
@@ -76,7 +81,7 @@ class Parser:
         counters["bytes"] += len(data)
         pairs = decode_frames_v2(mav, data) if self._key is None else None
         if pairs is not None:   # the common case: whole plain frames, no BAD_DATA possible
-            out = [Received(bytes(frame), msg, addr) for frame, msg in pairs
+            out = [_new_tuple(Received, (bytes(frame), msg, addr)) for frame, msg in pairs
                    if type(msg) is not _Unknown]
             if out:
                 counters["messages"] += len(out)
