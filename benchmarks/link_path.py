@@ -23,6 +23,18 @@ dropped): the companion's own per-frame MAVLink path, in CPU ms per simulated se
 ``--rounds``). ``--loop-only`` skips the table, so the script can time an older source tree
 that has no lean codec (``PYTHONPATH=<tree> python benchmarks/link_path.py --loop 30
 --loop-only``, from this tree).
+
+With ``--frame S``: the companion's whole per-frame work besides control, over the recorded
+datagrams of S simulated seconds (default mission, seed 1, 8 m/s wind): ``Parser.parse``, then
+``Core.handle`` with the MPC autopilot, the MHE wind estimator and a deferred ``FlightLog``
+drained after each datagram (its writes done: the MCAP file is written) and closed, in CPU ms per
+simulated second, parted into parse, handle (minus the wind estimator and the control step:
+``MpcController.step`` and ``Navigator.update``, timed by wrappers and taken out), wind
+(``on_frame`` + ``estimate``) and the log's drains; the control step is printed apart. With
+``--against TREE`` the same is run alternately in this tree and in TREE (another checkout, e.g.
+``git worktree add /tmp/base main``), each in a fresh process (``--rounds`` each, least CPU
+kept), on the same recorded datagrams, and the two are compared; ``--frame-log PATH`` keeps each
+side's log for a comparison of their messages. It prints only that table.
 """
 from __future__ import annotations
 
@@ -123,6 +135,126 @@ def loop_path(sim_s: float, rounds: int) -> dict[str, float]:
     return {k: 1000 * v / sim_s for k, v in best.items()}
 
 
+FRAME_PARTS = ("parse", "handle", "wind", "drain", "control")
+
+
+def frame_path(grams_path: str, log_path: str) -> dict[str, float]:
+    """CPU ms per simulated second of the parts of ``--frame`` (module docstring), one pass."""
+    import pickle
+
+    from contract.threads import one_blas_thread
+    one_blas_thread()
+    from companion.controllers import MpcController
+    from companion.flight.mission_files import load_mission
+    from companion.link.endpoint import Parser
+    from companion.logger import FlightLog
+    from companion.wind_source import make_wind_source
+    from tests.inprocess_loop import DEFAULT_MISSION, started_core
+
+    with open(grams_path, "rb") as f:
+        grams = pickle.load(f)
+    clock = time.process_time
+    log = FlightLog(log_path, metadata={"benchmark": "link_path --frame"}, defer=True)
+    controller, wind = MpcController(), make_wind_source("mhe")
+    core = started_core(load_mission(DEFAULT_MISSION), controller, wind, log)
+    spent = dict.fromkeys(FRAME_PARTS, 0.0)
+
+    def timed(obj, name: str, part: str) -> None:
+        fn = getattr(obj, name)
+
+        def call(*a, **k):
+            t0 = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[part] += clock() - t0
+        setattr(obj, name, call)
+    timed(controller, "step", "control")
+    timed(core.nav, "update", "control")
+    timed(wind, "on_frame", "wind")
+    timed(wind, "estimate", "wind")
+    parser = Parser()
+    for g in grams:
+        t0 = clock()
+        received = parser.parse(g)
+        t1 = clock()
+        for r in received:
+            core.handle(r.raw, r.msg, "bridge")
+        t2 = clock()
+        log.drain()
+        t3 = clock()
+        spent["parse"] += t1 - t0
+        spent["handle"] += t2 - t1
+        spent["drain"] += t3 - t2
+    t0 = clock()
+    log.close()
+    spent["drain"] += clock() - t0
+    spent["handle"] -= spent["control"] + spent["wind"]
+    sim_s = len(grams) / 120.0
+    return {k: 1000 * v / sim_s for k, v in spent.items()}
+
+
+def _record(sim_s: float, path: str) -> None:
+    """The bridge's datagrams of ``sim_s`` of the in-process loop (MPC, MHE), pickled."""
+    import pickle
+
+    from companion.controllers import MpcController
+    from companion.flight.mission_files import load_mission
+    from companion.wind_source import make_wind_source
+    from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
+
+    mission = load_mission(DEFAULT_MISSION)
+    sc, fdm, encoder, link = bridge_for(mission, wind_speed=8.0)
+    grams: list[bytes] = []
+    flush = link.flush
+
+    def record() -> None:
+        flush()
+        grams.append(link.datagram)
+    link.flush = record
+    run_frames(started_core(mission, MpcController(), make_wind_source("mhe")), fdm, encoder,
+               link, int(sim_s * sc.physics_rate_hz))
+    with open(path, "wb") as f:
+        pickle.dump(grams, f)
+
+
+def frame_table(sim_s: float, rounds: int, against: str | None, keep_log: str | None) -> None:
+    """``--frame``: record, then time this tree (and ``against``) in fresh processes."""
+    import json
+    import subprocess
+    import tempfile
+
+    here = str(Path(__file__).resolve().parents[1])
+    trees = [("this tree", here)] + ([("against", str(Path(against).resolve()))] if against else [])
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        grams = os.path.join(tmp, "grams.pkl")
+        _record(sim_s, grams)
+        best = {name: dict.fromkeys(FRAME_PARTS, math.inf) for name, _ in trees}
+        mine = {name: math.inf for name, _ in trees}
+        for _ in range(rounds):
+            for k, (name, tree) in enumerate(trees):
+                log = f"{keep_log}.{k}.mcap" if keep_log else os.path.join(tmp, f"{k}.mcap")
+                out = subprocess.run(
+                    [sys.executable, __file__, "--frame-child", grams, log], cwd=tree,
+                    env=dict(os.environ, PYTHONPATH=tree), check=True, capture_output=True,
+                    text=True).stdout
+                parts = json.loads(out.splitlines()[-1])
+                for p in FRAME_PARTS:
+                    best[name][p] = min(best[name][p], parts[p])
+                mine[name] = min(mine[name], sum(parts[p] for p in FRAME_PARTS if p != "control"))
+    print(f"\ncompanion per-frame work besides control over {sim_s:.0f} s of recorded datagrams, "
+          f"CPU ms per simulated second (least of {rounds} alternating fresh processes each), "
+          f"load average {load0:.2f} before / {os.getloadavg()[0]:.2f} after")
+    print(f"{'part':36}" + "".join(f"{name:>12}" for name, _ in trees)
+          + ("  against / this" if against else ""))
+    for p in FRAME_PARTS[:-1] + ("total (least pass)", "control (apart)"):
+        key = {"total (least pass)": None, "control (apart)": "control"}.get(p, p)
+        vals = [mine[n] if key is None else best[n][key] for n, _ in trees]
+        ratio = f"  {vals[1] / vals[0]:14.2f}" if against else ""
+        print(f"{p:36}" + "".join(f"{v:12.2f}" for v in vals) + ratio)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=20000, help="calls a batch")
@@ -130,7 +262,20 @@ def main() -> int:
     ap.add_argument("--loop", type=float, default=0.0,
                     help="also time parse + handle over this many simulated seconds")
     ap.add_argument("--loop-only", action="store_true", help="only the --loop timing")
+    ap.add_argument("--frame", type=float, default=0.0,
+                    help="also time the per-frame work besides control over this many "
+                         "simulated seconds (module docstring)")
+    ap.add_argument("--against", help="with --frame: another source tree to compare with")
+    ap.add_argument("--frame-log", help="with --frame: keep the logs as PATH.<k>.mcap")
+    ap.add_argument("--frame-child", nargs=2, metavar=("GRAMS", "LOG"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.frame_child:
+        import json
+        print(json.dumps(frame_path(*args.frame_child)))
+        return 0
+    if args.frame > 0:
+        frame_table(args.frame, max(1, args.rounds), args.against, args.frame_log)
+        return 0
     if not args.loop_only:
         table(args.calls, args.rounds)
     if args.loop > 0:
