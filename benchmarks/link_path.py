@@ -35,11 +35,24 @@ simulated second, parted into parse, handle (minus the wind estimator and the co
 ``git worktree add /tmp/base main``), each in a fresh process (``--rounds`` each, least CPU
 kept), on the same recorded datagrams, and the two are compared; ``--frame-log PATH`` keeps each
 side's log for a comparison of their messages. It prints only that table.
+
+Instruction counts (deterministic, whatever the machine's load): the per-frame loop runs inside
+``functools.reduce`` and the control step inside ``operator.call``, so callgrind can count the
+first without the second::
+
+    python benchmarks/link_path.py --record 11 /tmp/grams.pkl
+    valgrind --tool=callgrind --toggle-collect=functools_reduce --toggle-collect=_operator_call \
+        python benchmarks/link_path.py --frame-child /tmp/grams.pkl /tmp/x.mcap
+
+(``Collected`` is the count; run it with each tree on PYTHONPATH. Under valgrind the log flushes
+every wall second, so its chunk compression weighs more than in a normal run.)
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import math
+import operator
 import os
 import sys
 import time
@@ -73,6 +86,27 @@ def _frames() -> list[tuple[str, float, bytes]]:
     ]
 
 
+def _datagrams(sim_s: float, parts=None, wind_speed: float = 0.0) -> list[bytes]:
+    """The bridge's datagrams of ``sim_s`` simulated seconds of the in-process loop
+    (``tests/inprocess_loop.py``, default mission, seed 1), the core started with
+    ``parts()``'s (controller, wind source) (None: the default core)."""
+    from companion.flight.mission_files import load_mission
+    from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
+
+    mission = load_mission(DEFAULT_MISSION)
+    sc, fdm, encoder, link = bridge_for(mission, wind_speed=wind_speed)
+    grams: list[bytes] = []
+    flush = link.flush
+
+    def record() -> None:
+        flush()
+        grams.append(link.datagram)
+    link.flush = record
+    core = started_core(mission, *(parts() if parts else ()))
+    run_frames(core, fdm, encoder, link, int(sim_s * sc.physics_rate_hz))
+    return grams
+
+
 def _cpu_us(fn, calls: int) -> float:
     t0 = time.process_time()
     for _ in range(calls):
@@ -98,18 +132,10 @@ def loop_path(sim_s: float, rounds: int) -> dict[str, float]:
     from companion.flight.mission_files import load_mission
     from companion.link.endpoint import Parser
     from companion.logger import FlightLog
-    from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
+    from tests.inprocess_loop import DEFAULT_MISSION, started_core
 
     mission = load_mission(DEFAULT_MISSION)
-    sc, fdm, encoder, link = bridge_for(mission)
-    grams: list[bytes] = []
-    flush = link.flush
-
-    def record() -> None:
-        flush()
-        grams.append(link.datagram)
-    link.flush = record
-    run_frames(started_core(mission), fdm, encoder, link, int(sim_s * sc.physics_rate_hz))
+    grams = _datagrams(sim_s)
     best = {"parse": math.inf, "handle, no log": math.inf, "handle, log deferred": math.inf}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(rounds):
@@ -161,11 +187,13 @@ def frame_path(grams_path: str, log_path: str) -> dict[str, float]:
 
     def timed(obj, name: str, part: str) -> None:
         fn = getattr(obj, name)
+        # the control step through operator.call: callgrind's toggle (module docstring)
+        through = operator.call if part == "control" else (lambda f, *a, **k: f(*a, **k))
 
         def call(*a, **k):
             t0 = clock()
             try:
-                return fn(*a, **k)
+                return through(fn, *a, **k)
             finally:
                 spent[part] += clock() - t0
         setattr(obj, name, call)
@@ -174,7 +202,8 @@ def frame_path(grams_path: str, log_path: str) -> dict[str, float]:
     timed(wind, "on_frame", "wind")
     timed(wind, "estimate", "wind")
     parser = Parser()
-    for g in grams:
+
+    def frame(_: None, g: bytes) -> None:
         t0 = clock()
         received = parser.parse(g)
         t1 = clock()
@@ -186,6 +215,7 @@ def frame_path(grams_path: str, log_path: str) -> dict[str, float]:
         spent["parse"] += t1 - t0
         spent["handle"] += t2 - t1
         spent["drain"] += t3 - t2
+    functools.reduce(frame, grams, None)   # callgrind's other toggle (module docstring)
     t0 = clock()
     log.close()
     spent["drain"] += clock() - t0
@@ -195,25 +225,13 @@ def frame_path(grams_path: str, log_path: str) -> dict[str, float]:
 
 
 def _record(sim_s: float, path: str) -> None:
-    """The bridge's datagrams of ``sim_s`` of the in-process loop (MPC, MHE), pickled."""
+    """The bridge's datagrams of ``sim_s`` of the in-process loop (MPC, MHE, 8 m/s), pickled."""
     import pickle
 
     from companion.controllers import MpcController
-    from companion.flight.mission_files import load_mission
     from companion.wind_source import make_wind_source
-    from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
 
-    mission = load_mission(DEFAULT_MISSION)
-    sc, fdm, encoder, link = bridge_for(mission, wind_speed=8.0)
-    grams: list[bytes] = []
-    flush = link.flush
-
-    def record() -> None:
-        flush()
-        grams.append(link.datagram)
-    link.flush = record
-    run_frames(started_core(mission, MpcController(), make_wind_source("mhe")), fdm, encoder,
-               link, int(sim_s * sc.physics_rate_hz))
+    grams = _datagrams(sim_s, lambda: (MpcController(), make_wind_source("mhe")), 8.0)
     with open(path, "wb") as f:
         pickle.dump(grams, f)
 
@@ -267,8 +285,14 @@ def main() -> int:
                          "simulated seconds (module docstring)")
     ap.add_argument("--against", help="with --frame: another source tree to compare with")
     ap.add_argument("--frame-log", help="with --frame: keep the logs as PATH.<k>.mcap")
-    ap.add_argument("--frame-child", nargs=2, metavar=("GRAMS", "LOG"), help=argparse.SUPPRESS)
+    ap.add_argument("--frame-child", nargs=2, metavar=("GRAMS", "LOG"),
+                    help="time one pass over recorded datagrams (a JSON line; see --record)")
+    ap.add_argument("--record", nargs=2, metavar=("S", "GRAMS"),
+                    help="record the loop's datagrams of S simulated seconds to GRAMS and stop")
     args = ap.parse_args()
+    if args.record:
+        _record(float(args.record[0]), args.record[1])
+        return 0
     if args.frame_child:
         import json
         print(json.dumps(frame_path(*args.frame_child)))

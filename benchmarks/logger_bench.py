@@ -22,7 +22,11 @@ mode, measured in this run. Files go to a temporary directory.
 ``--flight LOG.mcap`` adds the real use: every ``FlightLog`` call of a logged flight (each MAVLink
 frame with its parsed message, each internal and truth topic with its payload and schema, in the
 log's order), replayed through both writers the same way, deferred and drained after each frame's
-answer as the companion process does.
+answer as the companion process does. With ``--against TREE`` (another checkout, e.g.
+``git worktree add /tmp/base main``) the same calls also go through TREE's ``FlightLog`` (its
+``companion/logger.py`` loaded by path into this process; foxglove writer), interleaved with this
+tree's, and the two logs' messages are compared (topic, log time, bytes): the row
+``foxglove (against)`` and its ratio.
 """
 from __future__ import annotations
 
@@ -119,8 +123,28 @@ def flight_calls(path: str) -> tuple[list[tuple], float]:
     return calls, reader.info.duration_s
 
 
-def _replay(path: str, calls: list[tuple], compression: str, writer: str) -> None:
-    with FlightLog(path, metadata={"bench": "1"}, compression=compression, writer=writer,
+def _logger_of(tree: str):
+    """``companion/logger.py`` of another source tree, loaded by path (for ``--against``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("logger_against",
+                                                  Path(tree) / "companion" / "logger.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _messages(path: str) -> list[tuple]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, c.metadata, m.log_time, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def _replay(path: str, calls: list[tuple], compression: str, writer: str,
+            log_class=FlightLog) -> None:
+    with log_class(path, metadata={"bench": "1"}, compression=compression, writer=writer,
                    defer=True) as log:
         for call in calls:
             kind = call[0]
@@ -132,22 +156,32 @@ def _replay(path: str, calls: list[tuple], compression: str, writer: str) -> Non
                 log.drain()
 
 
-def measure_flight(path: str, repeats: int) -> tuple[int, float, list[dict]]:
-    """Replay the calls of the flight log ``path`` through both writers (zstd), best of
-    ``repeats`` interleaved. Returns (MCAP messages written, simulated s, rows as :func:`measure`)."""
+def measure_flight(path: str, repeats: int,
+                   against: str | None = None) -> tuple[int, float, list[dict]]:
+    """Replay the calls of the flight log ``path`` through both writers (zstd), and through
+    ``against``'s logger (foxglove), best of ``repeats`` interleaved. Returns (MCAP messages
+    written, simulated s, rows as :func:`measure`)."""
     calls, sim_s = flight_calls(path)
+    runs = [(w, w, FlightLog) for w in WRITERS]
+    if against:
+        runs.append(("foxglove (against)", "foxglove", _logger_of(against).FlightLog))
     n_messages = sum(2 if c[0] == "mavlink" and c[3] is not None else 1
                      for c in calls if c[0] != "drain")
     best: dict[str, list[float]] = {}
     sizes: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "flight.mcap")
+        kept = {}
         for _ in range(repeats):
-            for writer in WRITERS:
-                wall, cpu = _timed(_replay, out, calls, "zstd", writer)
-                prev = best.get(writer, [float("inf"), float("inf")])
-                best[writer] = [min(prev[0], wall), min(prev[1], cpu)]
-                sizes[writer] = os.path.getsize(out)
+            for name, writer, log_class in runs:
+                wall, cpu = _timed(_replay, out, calls, "zstd", writer, log_class)
+                prev = best.get(name, [float("inf"), float("inf")])
+                best[name] = [min(prev[0], wall), min(prev[1], cpu)]
+                sizes[name] = os.path.getsize(out)
+                if writer == "foxglove":
+                    kept[name] = _messages(out)
+        if against and kept["foxglove"] != kept["foxglove (against)"]:
+            raise AssertionError(f"{against}'s logger wrote other messages than this tree's")
     rows = [{"compression": "zstd", "writer": w, "mode": "flight", "wall_s": t[0], "cpu_s": t[1],
              "mcap_messages": n_messages, "file_bytes": sizes[w]} for w, t in best.items()]
     return n_messages, sim_s, rows
@@ -183,6 +217,8 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=4000, help="physics frames (4 ms each)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--flight", metavar="LOG.mcap", help="also replay this flight log's calls")
+    parser.add_argument("--against", metavar="TREE",
+                        help="with --flight: also replay through this source tree's logger")
     args = parser.parse_args()
     n, raw_bytes, rows = measure(args.frames, args.repeats)
     print(f"{n} MAVLink messages ({args.frames} frames = {args.frames * 0.004:.0f} s simulated, "
@@ -197,7 +233,7 @@ def main() -> int:
         print(f"{writer}, zstd, raw + decoded: {ms:.1f} ms of logging per simulated second of this "
               f"traffic, so logging alone allows at most {1e3 / ms:.0f}x real time")
     if args.flight:
-        n_flight, sim_s, flight = measure_flight(args.flight, args.repeats)
+        n_flight, sim_s, flight = measure_flight(args.flight, args.repeats, args.against)
         print(f"\nreal use: every FlightLog call of {args.flight} ({sim_s:.1f} s simulated, "
               f"{n_flight / sim_s:,.0f} MCAP messages a simulated second), deferred, zstd")
         print(f"{'writer':<9} {'wall ms/sim s':>14} {'CPU ms/sim s':>13} {'us/MCAP msg':>12} "
@@ -207,6 +243,11 @@ def main() -> int:
             print(f"{r['writer']:<9} {r['wall_s'] / sim_s * 1e3:>14.2f} {r['cpu_s'] / sim_s * 1e3:>13.2f} "
                   f"{r['wall_s'] / n_flight * 1e6:>12.2f} {r['cpu_s'] / n_flight * 1e6:>16.2f} "
                   f"{mcap['wall_s'] / r['wall_s']:>15.2f} {mcap['cpu_s'] / r['cpu_s']:>14.2f}")
+        if args.against:
+            this, other = (next(r for r in flight if r["writer"] == w)
+                           for w in ("foxglove", "foxglove (against)"))
+            print(f"{args.against}'s logger over this tree's (same messages, checked): CPU "
+                  f"{other['cpu_s'] / this['cpu_s']:.2f}x, wall {other['wall_s'] / this['wall_s']:.2f}x")
     return 0
 
 
