@@ -130,6 +130,8 @@ class Core:
         self._frame_us: int | None = None
         self._answer: bytes | None = None
         self._kinds: set[str] = set()
+        #: a frame answered by answer() whose other work waits for complete()
+        self._deferred: int | None = None
         self._next_control_us = 0
         self._logged_items: list | None = None
         self._mission_state: tuple | None = None
@@ -143,7 +145,19 @@ class Core:
 
     # -- the entry point -----------------------------------------------------------------
     def handle(self, raw: bytes, msg: Any, peer: str) -> Outbound:
-        """Process one inbound frame (exact bytes ``raw``, decoded ``msg``) from ``peer``."""
+        """Process one inbound frame (exact bytes ``raw``, decoded ``msg``) from ``peer``:
+        :meth:`answer` then :meth:`complete`, the outbound of both in order."""
+        out = self.answer(raw, msg, peer)
+        return out + self.complete() if self._deferred is not None else out
+
+    def answer(self, raw: bytes, msg: Any, peer: str) -> Outbound:
+        """The first part of :meth:`handle`: what can be sent at once. For a new frame whose
+        command is held (no control step due at its time) that is the answer alone, and the
+        frame's other work (the wind estimator's ``on_frame``, the GCS streams) waits for
+        :meth:`complete`, which the caller must call before the next inbound message. The
+        work and the log records happen in the same order either way (the answer depends on
+        neither), so the companion process can send the answer first and let the bridge step
+        its physics meanwhile."""
         kind = msg.get_type()
         if peer == "bridge":
             if msg.get_srcSystem() != contract.SYSTEM_ID \
@@ -169,13 +183,16 @@ class Core:
         except (ArithmeticError, ValueError) as exc:
             # implausible sensor values must not stop the vehicle, nor the lockstep: a new frame
             # is still answered once, with the last command held
-            self.counters["bridge_bad_values"] += 1
-            self.counters[f"bridge_bad_values_{type(exc).__name__}"] += 1
+            self._count_bad_values(exc)
             t_us = int(msg.time_usec) if kind == "HIL_SENSOR" else None
             if t_us is None or t_us == self._frame_us or not self._may_answer():
                 return []
             self._frame_us, self._answer = t_us, None
             return self._answer_frame(t_us)
+
+    def _count_bad_values(self, exc: Exception) -> None:
+        self.counters["bridge_bad_values"] += 1
+        self.counters[f"bridge_bad_values_{type(exc).__name__}"] += 1
 
     # -- bridge side ---------------------------------------------------------------------
     def _on_bridge(self, msg: Any, kind: str) -> Outbound:
@@ -203,19 +220,41 @@ class Core:
             return self._answer_frame(t_us) if self._may_answer() else []
         self._frame_us, self._answer = t_us, None
         self._kinds.add("HIL_SENSOR")
-        if self.wind is not None:
-            self.wind.on_frame(self.meas, frozenset(self._kinds))
-        self._kinds.clear()
+        if t_us < self._next_control_us and self._may_answer():
+            self._deferred = t_us          # held command: answer now, the rest in complete()
+            return self._answer_frame(t_us, streams=False)
+        self._feed_wind()
         if not self._may_answer():
             return []
         return self._answer_frame(t_us)
+
+    def complete(self) -> Outbound:
+        """The rest of a frame :meth:`answer` answered at once (nothing otherwise): the wind
+        estimator's ``on_frame`` and the GCS streams due. Implausible sensor values are
+        counted as in :meth:`answer` (the frame is answered already)."""
+        t_us, self._deferred = self._deferred, None
+        if t_us is None:
+            return []
+        try:
+            self._feed_wind()
+        except (ArithmeticError, ValueError) as exc:
+            self._count_bad_values(exc)
+        gcs = self.link.tick(t_us)
+        return self._send_gcs(gcs) if gcs else []
+
+    def _feed_wind(self) -> None:
+        """The frame's measurements (and the kinds that arrived since the last) to the wind
+        estimator."""
+        if self.wind is not None:
+            self.wind.on_frame(self.meas, frozenset(self._kinds))
+        self._kinds.clear()
 
     def _may_answer(self) -> bool:
         if self._answer_when_ready and not self.meas.ready:
             return False
         return not self.config.hold_until_start or self.nav.vehicle.mode == Mode.AUTO
 
-    def _answer_frame(self, t_us: int) -> Outbound:
+    def _answer_frame(self, t_us: int, streams: bool = True) -> Outbound:
         if t_us >= self._next_control_us:
             self._next_control_us = (t_us // self.config.control_period_us + 1) \
                 * self.config.control_period_us
@@ -230,6 +269,8 @@ class Core:
             (t_us, controls, mode, contract.LOCKSTEP_FLAG))
         self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
+        if not streams:
+            return out
         gcs = self.link.tick(t_us)
         return out + self._send_gcs(gcs) if gcs else out
 

@@ -6,8 +6,10 @@
   ``--gcs-target`` (default 127.0.0.1:14550, as PX4 and ArduPilot SITL do) and to every address
   a GCS has spoken from.
 
-Every inbound frame goes through ``Core.handle`` in arrival order; what it returns is sent at
-once. The core logs everything (``companion.logger.FlightLog``). A log opened with ``defer``
+Every inbound frame goes through ``Core.answer`` and ``Core.complete`` (together
+``Core.handle``) in arrival order; what each returns is sent at once: a frame whose command is
+held is answered before the frame's other work, so in lockstep the bridge steps its physics while
+the companion estimates and streams telemetry. The core logs everything (``companion.logger.FlightLog``). A log opened with ``defer``
 queues its writes during ``handle``; this loop carries them out (``log.drain()``) right after
 the answers are sent, so in lockstep the bridge steps its physics while the companion logs.
 The loop flushes the log when idle for a second (the logger flushes itself on writes after a
@@ -110,7 +112,10 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
                     for to, frame in watch.frame(time.monotonic()):
                         endpoints[to].send(frame)
                         outbound += 1
-                for to, frame in core.handle(received.raw, msg, peer):
+                for to, frame in core.answer(received.raw, msg, peer):
+                    endpoints[to].send(frame)
+                    outbound += 1
+                for to, frame in core.complete():    # the bridge is stepping meanwhile
                     endpoints[to].send(frame)
                     outbound += 1
                 if drain is not None:

@@ -149,3 +149,54 @@ def test_the_wind_estimator_gets_the_attitude_rates_and_gates_roll_manoeuvres(mi
     assert 1 <= diag.gated <= 0.2 * diag.steps, (diag.gated, diag.steps)
     wind_ned, _, _ = wind.estimate()
     assert abs(wind_ned[1] - 6.0) < 0.5 and abs(wind_ned[0]) < 0.5     # still the 6 m/s westerly
+
+
+class _SpyWind:
+    """A wind source that records, per frame, whether the answer had already left when its
+    ``on_frame`` ran (it estimates nothing: the core flies on calm air)."""
+    name = "spy"
+
+    def __init__(self):
+        self.calls = 0
+
+    def on_frame(self, meas, kinds):
+        self.calls += 1
+
+    def estimate(self):
+        return None
+
+
+def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_after(mission):
+    """``Core.answer`` returns the lone answer of a frame whose command is held (5 frames in
+    6), before the wind estimator sees the frame and before the GCS streams (``complete``
+    does them); on a control frame the estimator runs first (the step needs the frame). The
+    outbound of answer + complete is what ``handle`` returns (tests/test_replay.py compares
+    the companion process, which uses the split, with ``handle`` byte for byte)."""
+    sc, fdm, enc, link = bridge_for(mission)
+    wind = _SpyWind()
+    core = started_core(mission, wind=wind)
+    reference = started_core(mission, wind=_SpyWind())
+    held = control = 0
+    from_core = Parser()
+    for k in range(120):
+        enc.send_frame(k, fdm.state())
+        for r in Parser().parse(link.datagram):
+            if r.msg.get_type() != "HIL_SENSOR":
+                assert core.handle(r.raw, r.msg, "bridge") == reference.handle(r.raw, r.msg,
+                                                                               "bridge")
+                continue
+            before = wind.calls
+            first = core.answer(r.raw, r.msg, "bridge")
+            assert first[0][0] == "bridge"
+            if wind.calls == before:       # answered first: the work waits for complete()
+                held += 1
+                assert len(first) == 1 and core._deferred is not None
+            else:
+                control += 1
+            rest = core.complete()
+            assert wind.calls == before + 1 and core._deferred is None
+            assert first + rest == reference.handle(r.raw, r.msg, "bridge")
+            for a in from_core.parse(first[0][1]):
+                fdm.set_controls(list(a.msg.controls[:4]))
+        fdm.step()
+    assert (held, control) == (100, 20)
