@@ -20,6 +20,12 @@ Per HIL_SENSOR frame (120 Hz by default), in this order:
    the same bytes again; an older frame is counted and ignored;
 4. the GCS streams due at that time (``companion.link``).
 
+The answer depends on neither 1 on a frame without a control step nor 4, so ``Core.answer``
+returns it as soon as it is known (at once on such a held frame, after 1-2 on a control frame)
+and ``Core.complete`` does the rest, in the same order: the companion process sends the answer
+in between, and in lockstep the bridge steps its physics while the companion works.
+``Core.handle`` is both.
+
 With ``hold_until_start`` the first frame is not answered until a mission has been started, so
 the bridge waits in lockstep (re-sending frame 0) while a GCS uploads, arms and starts: the
 flight then does not depend on how long the upload took in wall time (``mpflight fly``).
@@ -130,8 +136,9 @@ class Core:
         self._frame_us: int | None = None
         self._answer: bytes | None = None
         self._kinds: set[str] = set()
-        #: a frame answered by answer() whose other work waits for complete()
-        self._deferred: int | None = None
+        #: (time_usec, wind not fed yet) of a frame answered by answer() whose other work
+        #: waits for complete()
+        self._deferred: tuple[int, bool] | None = None
         self._next_control_us = 0
         self._logged_items: list | None = None
         self._mission_state: tuple | None = None
@@ -157,7 +164,8 @@ class Core:
         :meth:`complete`, which the caller must call before the next inbound message. The
         work and the log records happen in the same order either way (the answer depends on
         neither), so the companion process can send the answer first and let the bridge step
-        its physics meanwhile."""
+        its physics meanwhile. On a control frame the estimator and the step come first (the
+        step needs the frame) and only the GCS streams wait."""
         kind = msg.get_type()
         if peer == "bridge":
             if msg.get_srcSystem() != contract.SYSTEM_ID \
@@ -221,24 +229,27 @@ class Core:
         self._frame_us, self._answer = t_us, None
         self._kinds.add("HIL_SENSOR")
         if t_us < self._next_control_us and self._may_answer():
-            self._deferred = t_us          # held command: answer now, the rest in complete()
+            self._deferred = (t_us, True)  # held command: answer now, the rest in complete()
             return self._answer_frame(t_us, streams=False)
         self._feed_wind()
         if not self._may_answer():
             return []
-        return self._answer_frame(t_us)
+        self._deferred = (t_us, False)     # a control step: the streams in complete()
+        return self._answer_frame(t_us, streams=False)
 
     def complete(self) -> Outbound:
-        """The rest of a frame :meth:`answer` answered at once (nothing otherwise): the wind
-        estimator's ``on_frame`` and the GCS streams due. Implausible sensor values are
-        counted as in :meth:`answer` (the frame is answered already)."""
-        t_us, self._deferred = self._deferred, None
-        if t_us is None:
+        """The rest of a new frame :meth:`answer` answered (nothing otherwise): the GCS
+        streams due, after the wind estimator's ``on_frame`` when the command was held.
+        Implausible sensor values are counted as in :meth:`answer` (the frame is answered
+        already)."""
+        if self._deferred is None:
             return []
-        try:
-            self._feed_wind()
-        except (ArithmeticError, ValueError) as exc:
-            self._count_bad_values(exc)
+        (t_us, feed_wind), self._deferred = self._deferred, None
+        if feed_wind:
+            try:
+                self._feed_wind()
+            except (ArithmeticError, ValueError) as exc:
+                self._count_bad_values(exc)
         gcs = self.link.tick(t_us)
         return self._send_gcs(gcs) if gcs else []
 

@@ -169,7 +169,8 @@ class _SpyWind:
 def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_after(mission):
     """``Core.answer`` returns the lone answer of a frame whose command is held (5 frames in
     6), before the wind estimator sees the frame and before the GCS streams (``complete``
-    does them); on a control frame the estimator runs first (the step needs the frame). The
+    does them); on a control frame the estimator runs first (the step needs the frame), the
+    streams still after. The
     outbound of answer + complete is what ``handle`` returns (tests/test_replay.py compares
     the companion process, which uses the split, with ``handle`` byte for byte)."""
     sc, fdm, enc, link = bridge_for(mission)
@@ -187,10 +188,9 @@ def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_afte
                 continue
             before = wind.calls
             first = core.answer(r.raw, r.msg, "bridge")
-            assert first[0][0] == "bridge"
+            assert [peer for peer, _ in first] == ["bridge"]   # the streams wait
             if wind.calls == before:       # answered first: the work waits for complete()
                 held += 1
-                assert len(first) == 1 and core._deferred is not None
             else:
                 control += 1
             rest = core.complete()
