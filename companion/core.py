@@ -20,11 +20,12 @@ Per HIL_SENSOR frame (120 Hz by default), in this order:
    the same bytes again; an older frame is counted and ignored;
 4. the GCS streams due at that time (``companion.link``).
 
-The answer depends on neither 1 on a frame without a control step nor 4, so ``Core.answer``
-returns it as soon as it is known (at once on such a held frame, after 1-2 on a control frame)
-and ``Core.complete`` does the rest, in the same order: the companion process sends the answer
-in between, and in lockstep the bridge steps its physics while the companion works.
-``Core.handle`` is both.
+The answer depends neither on 1 on a frame without a control step, nor on 4, nor on a control
+step's telemetry, log records (/guidance/setpoint, /mpc/output, /estimator/..., logged just after
+the answer at the same time) and state file, so ``Core.answer`` returns it as soon as it is known
+(at once on such a held frame, after 1 and the step itself on a control frame) and
+``Core.complete`` does the rest: the companion process sends the answer in between, and in
+lockstep the bridge steps its physics while the companion works. ``Core.handle`` is both.
 
 With ``hold_until_start`` the first frame is not answered until a mission has been started, so
 the bridge waits in lockstep (re-sending frame 0) while a GCS uploads, arms and starts: the
@@ -139,6 +140,8 @@ class Core:
         #: (time_usec, wind not fed yet) of a frame answered by answer() whose other work
         #: waits for complete()
         self._deferred: tuple[int, bool] | None = None
+        #: a control step's report for _after_answer (() when it failed), None: no step
+        self._stepped: tuple | None = None
         self._next_control_us = 0
         self._logged_items: list | None = None
         self._mission_state: tuple | None = None
@@ -250,8 +253,7 @@ class Core:
                 self._feed_wind()
             except (ArithmeticError, ValueError) as exc:
                 self._count_bad_values(exc)
-        gcs = self.link.tick(t_us)
-        return self._send_gcs(gcs) if gcs else []
+        return self._after_answer(t_us)
 
     def _feed_wind(self) -> None:
         """The frame's measurements (and the kinds that arrived since the last) to the wind
@@ -271,8 +273,7 @@ class Core:
                 * self.config.control_period_us
             self._check_gcs_loss(t_us)
             if self.meas.ready:
-                self._guarded_control_step(t_us)
-                self._save_state()
+                self._stepped = self._guarded(self._control_step, t_us) or ()
         controls = self.controls + _UNUSED_CONTROLS
         mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
         self._answer, msg = _ANSWER.pack(
@@ -280,17 +281,26 @@ class Core:
             (t_us, controls, mode, contract.LOCKSTEP_FLAG))
         self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
-        if not streams:
-            return out
+        return out + self._after_answer(t_us) if streams else out
+
+    def _after_answer(self, t_us: int) -> Outbound:
+        """A frame's work that its answer does not wait for: after a control step its
+        telemetry and log records and the state file, then the GCS streams due."""
+        stepped, self._stepped = self._stepped, None
+        if stepped is not None:
+            if stepped:
+                self._guarded(self._publish_step, *stepped)
+            self._save_state()
         gcs = self.link.tick(t_us)
-        return out + self._send_gcs(gcs) if gcs else out
+        return self._send_gcs(gcs) if gcs else []
 
     # -- one control step ----------------------------------------------------------------
-    def _guarded_control_step(self, t_us: int) -> None:
-        """A failing step is a bug, but it must never stop the answers: the last command is
-        held, the failure counted (``control_errors``) and reported once per kind."""
+    def _guarded(self, part: Any, *args: Any) -> Any:
+        """``part(*args)``, a piece of the control step. A failing step is a bug, but it must
+        never stop the answers: the last command is held, the failure counted
+        (``control_errors``) and reported once per kind; returns None then."""
         try:
-            self._control_step(t_us)
+            return part(*args)
         except Exception as err:  # noqa: BLE001 - see docstring
             self.counters["control_errors"] += 1
             key = f"control_error_{type(err).__name__}"
@@ -298,8 +308,10 @@ class Core:
                 self.nav.vehicle.statustext(M.MAV_SEVERITY_CRITICAL,
                                             f"control step failed: {type(err).__name__}: {err}")
             self.counters[key] += 1
+            return None
 
-    def _control_step(self, t_us: int) -> None:
+    def _control_step(self, t_us: int) -> tuple:
+        """The new command (``self.controls``); returns what :meth:`_publish_step` reports."""
         dt = self.config.control_period_us * 1e-6
         wind_est = self.wind.estimate() if self.wind is not None else None
         if wind_est is not None and not np.all(np.isfinite(wind_est[0])):
@@ -313,6 +325,11 @@ class Core:
         solve = time.perf_counter() - t0
         self.controls = [float(c) if math.isfinite(c) else 0.0 for c in controls]
         self.last_setpoint = setpoint
+        return t_us, nav, setpoint, wind_est, records, solve
+
+    def _publish_step(self, t_us: int, nav: NavState, setpoint: GuidanceOutput, wind_est,
+                      records, solve: float) -> None:
+        """A control step's telemetry (for the GCS streams) and log records."""
         self._publish(nav, setpoint, wind_est)
         if self.log is not None:
             self._log_step(t_us, nav, setpoint, wind_est, records, solve)
