@@ -17,7 +17,12 @@ of a shared machine only ever adds time).
    2 us a wrapped call, half of it inside the timed window), so the same loop runs again
    without them and its real-time factor is printed too; in that run the log is deferred and
    drained after each answer, as in the companion process, and the CPU of those drains (log
-   writes done while the bridge would be stepping) is printed.
+   writes done while the bridge would be stepping) is printed. From that run's per-frame CPU
+   times, the two-process critical path: the companion answers a frame (``Core.answer``), then
+   finishes it (``Core.complete``, the log drain) while the bridge parses the answer, steps and
+   sends the next frame, so each frame costs the companion's part before the answer plus the
+   longer of the other two; the sum over frames is what two processes on two idle cores
+   approach without UDP.
 2. The library floor: what the companion's MAVLink + logging share would still cost if all of
    its own code were free: the MCAP messages written and MAVLink frames decoded and packed per
    simulated second (from the log's statistics), times the per-call CPU cost of the log's MCAP
@@ -150,12 +155,24 @@ def uninstrumented(duration_s: float, log_path: str, controller_name: str = "mpc
         log.drain()
         drained[0] += time.process_time() - t0
 
+    frame: dict[str, float] = {}
+    path = [0.0]
+
+    def timer(name: str, s: float) -> None:
+        frame[name] = s
+        if name == "answer parse":     # the frame's last part: its critical path
+            pre = frame["companion before the answer"]
+            post = frame["companion"] - pre
+            bridge = frame["physics"] + frame["bridge"] + s
+            path[0] += pre + max(post, bridge)
+
     frames = int(duration_s * sc.physics_rate_hz)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    run_frames(core, fdm, encoder, link, frames, after_answer=drain)
+    run_frames(core, fdm, encoder, link, frames, after_answer=drain, timer=timer)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     log.close()
-    return {"cpu": cpu, "drain": drained[0], "wall": wall, "sim": frames / sc.physics_rate_hz}
+    return {"cpu": cpu, "drain": drained[0], "wall": wall, "sim": frames / sc.physics_rate_hz,
+            "path": path[0]}
 
 
 def _per_call_us(fn, n: int) -> float:
@@ -276,6 +293,10 @@ def main() -> int:
     print(f"deferred log writes (done after the answer, off the lockstep path when a core is free): "
           f"{1000 * plain['drain'] / plain['sim']:.2f} CPU ms / sim s of "
           f"{1000 * plain['cpu'] / plain['sim']:.2f}")
+    print(f"two-process critical path (each frame: the companion up to its answer, then the longer "
+          f"of the companion's rest and the bridge's next frame; no UDP): "
+          f"{1000 * plain['path'] / plain['sim']:.2f} CPU ms / sim s = "
+          f"{plain['sim'] / plain['path']:.1f}x, the bound two idle cores approach")
     companion = sum(v for k, v in parts.items() if k.startswith(("MAVLink", "logging"))) - bridge_parse
     print(f"\nlibrary floor of the companion's MAVLink + logging share "
           f"({1000 * companion / sim:.2f} CPU ms / sim s in this run):")

@@ -4,7 +4,8 @@ For tests and ``benchmarks/full_loop.py``: the bridge side is the real ``sim_bri
 seeded sensors, ``FrameEncoder``), started as ``mpflight fly`` starts it for the default mission;
 each frame's datagram is parsed and fed to ``core.handle`` and the HIL_ACTUATOR_CONTROLS it
 answers is applied before the next physics step. ``timer`` (optional) is called with a part name
-and CPU seconds after each part.
+and CPU seconds after each part ("companion" is split further: "companion before the answer",
+its share up to the frame's answer, the rest is done after it, as by the companion process).
 """
 from __future__ import annotations
 
@@ -61,8 +62,11 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
         answers = []
         for raw, msg in (inject(k) if inject else []):
             answers += core.handle(raw, msg, "bridge")
-        for received in to_core.parse(link.datagram):
-            answers += core.handle(received.raw, received.msg, "bridge")
+        c_answer = c2
+        for received in to_core.parse(link.datagram):   # as the companion process does
+            answers += core.answer(received.raw, received.msg, "bridge")
+            c_answer = time.process_time()                # (HIL_SENSOR is last)
+            answers += core.complete()
         if after_answer is not None:
             after_answer()
         c3 = time.process_time()
@@ -77,6 +81,7 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
         tick("physics", (c1 - c0) + (c5 - c4))   # JSBSim: state read, controls set, step
         tick("bridge", c2 - c1)
         tick("companion", c3 - c2)
+        tick("companion before the answer", c_answer - c2)
         tick("answer parse", c4 - c3)
     return sent
 
