@@ -44,7 +44,7 @@ from typing import Any, Protocol
 import numpy as np
 
 import contract.mavlink as contract
-from contract.framing import codec
+from contract.framing import codec, split_plain_v2
 from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
@@ -65,6 +65,9 @@ MAX_SIM_US = 10**15
 #: the answer, HIL_ACTUATOR_CONTROLS: framed from its payload struct (``contract.framing``), the
 #: bytes and message object of pymavlink's encode + pack (tests/test_framing.py)
 _ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_SENSOR = codec(M.MAVLINK_MSG_ID_HIL_SENSOR)
+_SENSOR_ID = (M.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF, M.MAVLINK_MSG_ID_HIL_SENSOR >> 8 & 0xFF,
+              M.MAVLINK_MSG_ID_HIL_SENSOR >> 16)
 _ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
 _UNUSED_CONTROLS = [0.0] * 12
 _BRIDGE_COMPONENTS = (contract.COMP_SENSORS, contract.COMP_TRUTH)
@@ -140,6 +143,9 @@ class Core:
         #: (time_usec, wind not fed yet) of a frame answered by answer() whose other work
         #: waits for complete()
         self._deferred: tuple[int, bool] | None = None
+        #: (time_usec, bytes, message) of the answer early_answer gave, until answer()
+        #: reaches its frame
+        self._early: tuple[int, bytes, Any] | None = None
         #: a control step's report for _after_answer (() when it failed), None: no step
         self._stepped: tuple | None = None
         self._next_control_us = 0
@@ -159,6 +165,38 @@ class Core:
         :meth:`answer` then :meth:`complete`, the outbound of both in order."""
         out = self.answer(raw, msg, peer)
         return out + self.complete() if self._deferred is not None else out
+
+    def early_answer(self, datagram: bytes) -> bytes | None:
+        """The answer to the new frame that closes a bridge ``datagram``, before the datagram
+        is parsed, when it is certain: its last MAVLink frame is a plain HIL_SENSOR from the
+        bridge's sensors component with a good CRC and a plausible time later than the last
+        frame's, no control step is due at that time, and the companion may answer. The
+        other messages of a frame (GPS, ATTITUDE, telemetry, truth) change nothing the answer
+        depends on (the held command, the armed flag, whether to answer). The caller sends
+        it, then hands the datagram's messages to :meth:`answer` as usual, which logs that
+        very answer where it belongs and returns the same bytes object (not to be sent
+        again). None: not certain, :meth:`answer` decides."""
+        if self._early is not None or self._deferred is not None or not self._may_answer() \
+                or not self.meas.ready:
+            return None
+        frames = split_plain_v2(datagram)
+        if not frames:
+            return None
+        last = frames[-1]
+        if (last[7], last[8], last[9]) != _SENSOR_ID or last[5] != contract.SYSTEM_ID \
+                or last[6] != contract.COMP_SENSORS:
+            return None
+        values = _SENSOR.unpack(last)
+        if values is None:
+            return None
+        t_us = values[0]                    # time_usec, the first field on the wire
+        if not (self._frame_us is None or self._frame_us < t_us) or t_us > MAX_SIM_US \
+                or t_us >= self._next_control_us:
+            return None
+        frame, msg = self._frame_answer(t_us)
+        self._early = (t_us, frame, msg)
+        self.counters["early_answers"] += 1
+        return frame
 
     def answer(self, raw: bytes, msg: Any, peer: str) -> Outbound:
         """The first part of :meth:`handle`: what can be sent at once. For a new frame whose
@@ -274,14 +312,25 @@ class Core:
             self._check_gcs_loss(t_us)
             if self.meas.ready:
                 self._stepped = self._guarded(self._control_step, t_us) or ()
-        controls = self.controls + _UNUSED_CONTROLS
-        mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
-        self._answer, msg = _ANSWER.pack(
-            self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
-            (t_us, controls, mode, contract.LOCKSTEP_FLAG))
+        early, self._early = self._early, None
+        if early is not None and early[0] == t_us:
+            _, self._answer, msg = early
+        else:
+            if early is not None:     # early_answer's certainty failed: a bug (tests check)
+                self.counters["early_answer_unused"] += 1
+            self._answer, msg = self._frame_answer(t_us)
         self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
         return out + self._after_answer(t_us) if streams else out
+
+    def _frame_answer(self, t_us: int) -> tuple[bytes, Any]:
+        """(bytes, message) of the HIL_ACTUATOR_CONTROLS answering frame ``t_us`` with the
+        current command (the next sequence number of the bridge link)."""
+        controls = self.controls + _UNUSED_CONTROLS
+        mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
+        return _ANSWER.pack(
+            self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
+            (t_us, controls, mode, contract.LOCKSTEP_FLAG))
 
     def _after_answer(self, t_us: int) -> Outbound:
         """A frame's work that its answer does not wait for: after a control step its

@@ -9,7 +9,9 @@
 Every inbound frame goes through ``Core.answer`` and ``Core.complete`` (together
 ``Core.handle``) in arrival order; what each returns is sent at once: a frame whose command is
 held is answered before the frame's other work, so in lockstep the bridge steps its physics while
-the companion estimates and streams telemetry. The core logs everything (``companion.logger.FlightLog``). A log opened with ``defer``
+the companion estimates and streams telemetry. Such a frame's answer even leaves before its
+datagram is parsed (``Core.early_answer``: the answer is certain from the closing HIL_SENSOR's
+header, CRC and time); ``Core.answer`` then logs it in its place. The core logs everything (``companion.logger.FlightLog``). A log opened with ``defer``
 queues its writes during ``handle``; this loop carries them out (``log.drain()``) right after
 the answers are sent, so in lockstep the bridge steps its physics while the companion logs.
 The loop flushes the log when idle for a second (the logger flushes itself on writes after a
@@ -105,21 +107,27 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
         for ep in ready:
             from_bridge = ep is bridge_ep
             peer = "bridge" if from_bridge else "gcs"
-            for received in ep.receive():
-                inbound += 1
-                msg = received.msg
-                if from_bridge and msg.get_type() == "HIL_SENSOR":
-                    for to, frame in watch.frame(time.monotonic()):
+            for data, addr in ep.read():
+                early = core.early_answer(data) if from_bridge else None
+                if early is not None:           # sent before the datagram is even parsed
+                    ep.send(early)
+                    outbound += 1
+                for received in ep.decode(data, addr):
+                    inbound += 1
+                    msg = received.msg
+                    if from_bridge and msg.get_type() == "HIL_SENSOR":
+                        for to, frame in watch.frame(time.monotonic()):
+                            endpoints[to].send(frame)
+                            outbound += 1
+                    for to, frame in core.answer(received.raw, msg, peer):
+                        if frame is not early:
+                            endpoints[to].send(frame)
+                            outbound += 1
+                    for to, frame in core.complete():    # the bridge is stepping meanwhile
                         endpoints[to].send(frame)
                         outbound += 1
-                for to, frame in core.answer(received.raw, msg, peer):
-                    endpoints[to].send(frame)
-                    outbound += 1
-                for to, frame in core.complete():    # the bridge is stepping meanwhile
-                    endpoints[to].send(frame)
-                    outbound += 1
-                if drain is not None:
-                    drain()   # a deferred log writes now, while the bridge steps
+                    if drain is not None:
+                        drain()   # a deferred log writes now, while the bridge steps
         last_write = time.monotonic()
         if duration_s is not None and core.now_us >= duration_s * 1e6:
             break

@@ -62,10 +62,15 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
         answers = []
         for raw, msg in (inject(k) if inject else []):
             answers += core.handle(raw, msg, "bridge")
-        c_answer = c2
-        for received in to_core.parse(link.datagram):   # as the companion process does
-            answers += core.answer(received.raw, received.msg, "bridge")
-            c_answer = time.process_time()                # (HIL_SENSOR is last)
+        early = core.early_answer(link.datagram)       # as the companion process does
+        c_answer = time.process_time()
+        if early is not None:
+            answers.append(("bridge", early))
+        for received in to_core.parse(link.datagram):
+            answers += [a for a in core.answer(received.raw, received.msg, "bridge")
+                        if a[1] is not early]
+            if early is None:
+                c_answer = time.process_time()            # (HIL_SENSOR is last)
             answers += core.complete()
         if after_answer is not None:
             after_answer()

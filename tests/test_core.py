@@ -200,3 +200,33 @@ def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_afte
                 fdm.set_controls(list(a.msg.controls[:4]))
         fdm.step()
     assert (held, control) == (100, 20)
+
+
+def test_early_answers_are_the_answers_handle_gives_and_are_logged_in_place(mission, tmp_path):
+    """``Core.early_answer`` answers the held frames (5 in 6 once the measurements are ready)
+    from the datagram's bytes alone; the outbound of the whole run (bytes, sequence numbers)
+    and the log's records equal those of the same seeded run through ``Core.handle`` alone,
+    and no early answer goes unused (``early_answer_unused``: its certainty failed)."""
+    from companion.logger import FlightLog
+    from companion.logread import open_log
+
+    def run(early: bool):
+        sc, fdm, enc, link = bridge_for(mission, seed=5)
+        log = FlightLog(str(tmp_path / f"{early}.mcap"), metadata={"test": "early"})
+        core = started_core(mission, wind=make_wind_source("mhe"), log=log)
+        if not early:
+            core.early_answer = lambda datagram: None
+        sent = run_frames(core, fdm, enc, link, 240)
+        log.close()
+        return core, sent, list(open_log(tmp_path / f"{early}.mcap").messages())
+
+    (core, sent, logged), (_, sent_ref, logged_ref) = run(True), run(False)
+    assert sent == sent_ref
+
+    def record(m):   # the wall-clock solve times aside (docs/topics.md), everything
+        if m.topic.startswith("/mavlink/"):
+            return m.topic, m.log_time_ns, m.data
+        return m.topic, m.log_time_ns, {k: v for k, v in m.json().items() if k != "solve_time_s"}
+    assert [record(m) for m in logged] == [record(m) for m in logged_ref]
+    assert core.counters["early_answer_unused"] == 0
+    assert core.counters["early_answers"] >= 240 * 5 // 6 - 12

@@ -166,20 +166,26 @@ class UdpEndpoint:
 
     def receive(self, max_datagrams: int = 1024) -> list[Received]:
         """Read what is waiting (without blocking) and decode it."""
-        out: list[Received] = []
+        return [r for data, addr in self.read(max_datagrams) for r in self.decode(data, addr)]
+
+    def read(self, max_datagrams: int = 1024) -> list[tuple[bytes, Address]]:
+        """The datagrams waiting (without blocking), not decoded yet: :meth:`decode` them."""
+        out: list[tuple[bytes, Address]] = []
         for _ in range(max_datagrams):
             try:
-                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+                out.append(self.sock.recvfrom(MAX_DATAGRAM))
             except BlockingIOError:
                 break
             except ConnectionResetError:   # ICMP port unreachable from an earlier send
                 self.counters["icmp_errors"] += 1
-                continue
-            decoded = self.parser.parse(data, addr)
-            if decoded:
-                self._learn(addr)
-            out.extend(decoded)
         return out
+
+    def decode(self, data: bytes, addr: Address) -> list[Received]:
+        """The valid messages of one datagram from ``addr`` (a sender of one is learnt)."""
+        decoded = self.parser.parse(data, addr)
+        if decoded:
+            self._learn(addr)
+        return decoded
 
     def send(self, data: bytes) -> None:
         """Send one frame to every known remote; errors are counted, not raised."""
