@@ -14,7 +14,7 @@ from __future__ import annotations
 import errno
 import socket
 from collections import Counter
-from typing import NamedTuple
+from typing import Iterator, NamedTuple
 
 from contract.framing import decode_frames_v2
 from contract.mavlink import DEFAULT_GCS_PORT, LOOPBACK
@@ -168,17 +168,16 @@ class UdpEndpoint:
         """Read what is waiting (without blocking) and decode it."""
         return [r for data, addr in self.read(max_datagrams) for r in self.decode(data, addr)]
 
-    def read(self, max_datagrams: int = 1024) -> list[tuple[bytes, Address]]:
-        """The datagrams waiting (without blocking), not decoded yet: :meth:`decode` them."""
-        out: list[tuple[bytes, Address]] = []
+    def read(self, max_datagrams: int = 1024) -> Iterator[tuple[bytes, Address]]:
+        """The datagrams waiting (without blocking), not decoded yet (:meth:`decode` them),
+        each as soon as it is read."""
         for _ in range(max_datagrams):
             try:
-                out.append(self.sock.recvfrom(MAX_DATAGRAM))
+                yield self.sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:
-                break
+                return
             except ConnectionResetError:   # ICMP port unreachable from an earlier send
                 self.counters["icmp_errors"] += 1
-        return out
 
     def decode(self, data: bytes, addr: Address) -> list[Received]:
         """The valid messages of one datagram from ``addr`` (a sender of one is learnt)."""
