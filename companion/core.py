@@ -363,7 +363,7 @@ class Core:
         """The new command (``self.controls``); returns what :meth:`_publish_step` reports."""
         dt = self.config.control_period_us * 1e-6
         wind_est = self.wind.estimate() if self.wind is not None else None
-        if wind_est is not None and not np.all(np.isfinite(wind_est[0])):
+        if wind_est is not None and not all(map(math.isfinite, wind_est[0])):
             wind_est = None
         wind_ned = None if wind_est is None else np.asarray(wind_est[0], dtype=float)
         wind_ne = (0.0, 0.0) if wind_ned is None else (float(wind_ned[0]), float(wind_ned[1]))
