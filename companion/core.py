@@ -20,6 +20,13 @@ Per HIL_SENSOR frame (120 Hz by default), in this order:
    the same bytes again; an older frame is counted and ignored;
 4. the GCS streams due at that time (``companion.link``).
 
+The answer depends neither on 1 on a frame without a control step, nor on 4, nor on a control
+step's telemetry, log records (/guidance/setpoint, /mpc/output, /estimator/..., logged just after
+the answer at the same time) and state file, so ``Core.answer`` returns it as soon as it is known
+(at once on such a held frame, after 1 and the step itself on a control frame) and
+``Core.complete`` does the rest: the companion process sends the answer in between, and in
+lockstep the bridge steps its physics while the companion works. ``Core.handle`` is both.
+
 With ``hold_until_start`` the first frame is not answered until a mission has been started, so
 the bridge waits in lockstep (re-sending frame 0) while a GCS uploads, arms and starts: the
 flight then does not depend on how long the upload took in wall time (``mpflight fly``).
@@ -37,7 +44,7 @@ from typing import Any, Protocol
 import numpy as np
 
 import contract.mavlink as contract
-from contract.framing import codec
+from contract.framing import codec, split_plain_v2
 from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
@@ -58,6 +65,9 @@ MAX_SIM_US = 10**15
 #: the answer, HIL_ACTUATOR_CONTROLS: framed from its payload struct (``contract.framing``), the
 #: bytes and message object of pymavlink's encode + pack (tests/test_framing.py)
 _ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_SENSOR = codec(M.MAVLINK_MSG_ID_HIL_SENSOR)
+_SENSOR_ID = (M.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF, M.MAVLINK_MSG_ID_HIL_SENSOR >> 8 & 0xFF,
+              M.MAVLINK_MSG_ID_HIL_SENSOR >> 16)
 _ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
 _UNUSED_CONTROLS = [0.0] * 12
 _BRIDGE_COMPONENTS = (contract.COMP_SENSORS, contract.COMP_TRUTH)
@@ -130,6 +140,14 @@ class Core:
         self._frame_us: int | None = None
         self._answer: bytes | None = None
         self._kinds: set[str] = set()
+        #: (time_usec, wind not fed yet) of a frame answered by answer() whose other work
+        #: waits for complete()
+        self._deferred: tuple[int, bool] | None = None
+        #: (time_usec, bytes, message) of the answer early_answer gave, until answer()
+        #: reaches its frame
+        self._early: tuple[int, bytes, Any] | None = None
+        #: a control step's report for _after_answer (() when it failed), None: no step
+        self._stepped: tuple | None = None
         self._next_control_us = 0
         self._logged_items: list | None = None
         self._mission_state: tuple | None = None
@@ -143,7 +161,52 @@ class Core:
 
     # -- the entry point -----------------------------------------------------------------
     def handle(self, raw: bytes, msg: Any, peer: str) -> Outbound:
-        """Process one inbound frame (exact bytes ``raw``, decoded ``msg``) from ``peer``."""
+        """Process one inbound frame (exact bytes ``raw``, decoded ``msg``) from ``peer``:
+        :meth:`answer` then :meth:`complete`, the outbound of both in order."""
+        out = self.answer(raw, msg, peer)
+        return out + self.complete() if self._deferred is not None else out
+
+    def early_answer(self, datagram: bytes) -> bytes | None:
+        """The answer to the new frame that closes a bridge ``datagram``, before the datagram
+        is parsed, when it is certain: its last MAVLink frame is a plain HIL_SENSOR from the
+        bridge's sensors component with a good CRC and a plausible time later than the last
+        frame's, no control step is due at that time, and the companion may answer. The
+        other messages of a frame (GPS, ATTITUDE, telemetry, truth) change nothing the answer
+        depends on (the held command, the armed flag, whether to answer). The caller sends
+        it, then hands the datagram's messages to :meth:`answer` as usual, which logs that
+        very answer where it belongs and returns the same bytes object (not to be sent
+        again). None: not certain, :meth:`answer` decides."""
+        if self._early is not None or self._deferred is not None or not self._may_answer() \
+                or not self.meas.ready:
+            return None
+        frames = split_plain_v2(datagram)
+        if not frames:
+            return None
+        last = frames[-1]
+        if (last[7], last[8], last[9]) != _SENSOR_ID or last[5] != contract.SYSTEM_ID \
+                or last[6] != contract.COMP_SENSORS:
+            return None
+        values = _SENSOR.unpack(last)
+        if values is None:
+            return None
+        t_us = values[0]                    # time_usec, the first field on the wire
+        if not (self._frame_us is None or self._frame_us < t_us) or t_us > MAX_SIM_US \
+                or t_us >= self._next_control_us:
+            return None
+        frame, msg = self._frame_answer(t_us)
+        self._early = (t_us, frame, msg)
+        self.counters["early_answers"] += 1
+        return frame
+
+    def answer(self, raw: bytes, msg: Any, peer: str) -> Outbound:
+        """The first part of :meth:`handle`: what can be sent at once. For a new frame whose
+        command is held (no control step due at its time) that is the answer alone, and the
+        frame's other work (the wind estimator's ``on_frame``, the GCS streams) waits for
+        :meth:`complete`, which the caller must call before the next inbound message. The
+        work and the log records happen in the same order either way (the answer depends on
+        neither), so the companion process can send the answer first and let the bridge step
+        its physics meanwhile. On a control frame the estimator and the step come first (the
+        step needs the frame) and only the GCS streams wait."""
         kind = msg.get_type()
         if peer == "bridge":
             if msg.get_srcSystem() != contract.SYSTEM_ID \
@@ -169,13 +232,16 @@ class Core:
         except (ArithmeticError, ValueError) as exc:
             # implausible sensor values must not stop the vehicle, nor the lockstep: a new frame
             # is still answered once, with the last command held
-            self.counters["bridge_bad_values"] += 1
-            self.counters[f"bridge_bad_values_{type(exc).__name__}"] += 1
+            self._count_bad_values(exc)
             t_us = int(msg.time_usec) if kind == "HIL_SENSOR" else None
             if t_us is None or t_us == self._frame_us or not self._may_answer():
                 return []
             self._frame_us, self._answer = t_us, None
             return self._answer_frame(t_us)
+
+    def _count_bad_values(self, exc: Exception) -> None:
+        self.counters["bridge_bad_values"] += 1
+        self.counters[f"bridge_bad_values_{type(exc).__name__}"] += 1
 
     # -- bridge side ---------------------------------------------------------------------
     def _on_bridge(self, msg: Any, kind: str) -> Outbound:
@@ -203,42 +269,87 @@ class Core:
             return self._answer_frame(t_us) if self._may_answer() else []
         self._frame_us, self._answer = t_us, None
         self._kinds.add("HIL_SENSOR")
+        if t_us < self._next_control_us and self._may_answer():
+            self._deferred = (t_us, True)  # held command: answer now, the rest in complete()
+            return self._answer_frame(t_us, streams=False)
+        self._feed_wind()
+        if not self._may_answer():
+            return []
+        self._deferred = (t_us, False)     # a control step: the streams in complete()
+        return self._answer_frame(t_us, streams=False)
+
+    def complete(self) -> Outbound:
+        """The rest of a new frame :meth:`answer` answered (nothing otherwise): the GCS
+        streams due, after the wind estimator's ``on_frame`` when the command was held.
+        Implausible sensor values are counted as in :meth:`answer` (the frame is answered
+        already)."""
+        if self._deferred is None:
+            return []
+        (t_us, feed_wind), self._deferred = self._deferred, None
+        if feed_wind:
+            try:
+                self._feed_wind()
+            except (ArithmeticError, ValueError) as exc:
+                self._count_bad_values(exc)
+        return self._after_answer(t_us)
+
+    def _feed_wind(self) -> None:
+        """The frame's measurements (and the kinds that arrived since the last) to the wind
+        estimator."""
         if self.wind is not None:
             self.wind.on_frame(self.meas, frozenset(self._kinds))
         self._kinds.clear()
-        if not self._may_answer():
-            return []
-        return self._answer_frame(t_us)
 
     def _may_answer(self) -> bool:
         if self._answer_when_ready and not self.meas.ready:
             return False
         return not self.config.hold_until_start or self.nav.vehicle.mode == Mode.AUTO
 
-    def _answer_frame(self, t_us: int) -> Outbound:
+    def _answer_frame(self, t_us: int, streams: bool = True) -> Outbound:
         if t_us >= self._next_control_us:
             self._next_control_us = (t_us // self.config.control_period_us + 1) \
                 * self.config.control_period_us
             self._check_gcs_loss(t_us)
             if self.meas.ready:
-                self._guarded_control_step(t_us)
-                self._save_state()
-        controls = self.controls + _UNUSED_CONTROLS
-        mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
-        self._answer, msg = _ANSWER.pack(
-            self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
-            (t_us, controls, mode, contract.LOCKSTEP_FLAG))
+                self._stepped = self._guarded(self._control_step, t_us) or ()
+        early, self._early = self._early, None
+        if early is not None and early[0] == t_us:
+            _, self._answer, msg = early
+        else:
+            if early is not None:     # early_answer's certainty failed: a bug (tests check)
+                self.counters["early_answer_unused"] += 1
+            self._answer, msg = self._frame_answer(t_us)
         self._log_mavlink("out", self._answer, msg, "bridge")
         out: Outbound = [("bridge", self._answer)]
+        return out + self._after_answer(t_us) if streams else out
+
+    def _frame_answer(self, t_us: int) -> tuple[bytes, Any]:
+        """(bytes, message) of the HIL_ACTUATOR_CONTROLS answering frame ``t_us`` with the
+        current command (the next sequence number of the bridge link)."""
+        controls = self.controls + _UNUSED_CONTROLS
+        mode = M.MAV_MODE_FLAG_SAFETY_ARMED if self.nav.vehicle.armed else 0
+        return _ANSWER.pack(
+            self.bridge_mav, _ANSWER_STRUCT.pack(t_us, contract.LOCKSTEP_FLAG, *controls, mode),
+            (t_us, controls, mode, contract.LOCKSTEP_FLAG))
+
+    def _after_answer(self, t_us: int) -> Outbound:
+        """A frame's work that its answer does not wait for: after a control step its
+        telemetry and log records and the state file, then the GCS streams due."""
+        stepped, self._stepped = self._stepped, None
+        if stepped is not None:
+            if stepped:
+                self._guarded(self._publish_step, *stepped)
+            self._save_state()
         gcs = self.link.tick(t_us)
-        return out + self._send_gcs(gcs) if gcs else out
+        return self._send_gcs(gcs) if gcs else []
 
     # -- one control step ----------------------------------------------------------------
-    def _guarded_control_step(self, t_us: int) -> None:
-        """A failing step is a bug, but it must never stop the answers: the last command is
-        held, the failure counted (``control_errors``) and reported once per kind."""
+    def _guarded(self, part: Any, *args: Any) -> Any:
+        """``part(*args)``, a piece of the control step. A failing step is a bug, but it must
+        never stop the answers: the last command is held, the failure counted
+        (``control_errors``) and reported once per kind; returns None then."""
         try:
-            self._control_step(t_us)
+            return part(*args)
         except Exception as err:  # noqa: BLE001 - see docstring
             self.counters["control_errors"] += 1
             key = f"control_error_{type(err).__name__}"
@@ -246,11 +357,13 @@ class Core:
                 self.nav.vehicle.statustext(M.MAV_SEVERITY_CRITICAL,
                                             f"control step failed: {type(err).__name__}: {err}")
             self.counters[key] += 1
+            return None
 
-    def _control_step(self, t_us: int) -> None:
+    def _control_step(self, t_us: int) -> tuple:
+        """The new command (``self.controls``); returns what :meth:`_publish_step` reports."""
         dt = self.config.control_period_us * 1e-6
         wind_est = self.wind.estimate() if self.wind is not None else None
-        if wind_est is not None and not np.all(np.isfinite(wind_est[0])):
+        if wind_est is not None and not all(map(math.isfinite, wind_est[0])):
             wind_est = None
         wind_ned = None if wind_est is None else np.asarray(wind_est[0], dtype=float)
         wind_ne = (0.0, 0.0) if wind_ned is None else (float(wind_ned[0]), float(wind_ned[1]))
@@ -261,6 +374,11 @@ class Core:
         solve = time.perf_counter() - t0
         self.controls = [float(c) if math.isfinite(c) else 0.0 for c in controls]
         self.last_setpoint = setpoint
+        return t_us, nav, setpoint, wind_est, records, solve
+
+    def _publish_step(self, t_us: int, nav: NavState, setpoint: GuidanceOutput, wind_est,
+                      records, solve: float) -> None:
+        """A control step's telemetry (for the GCS streams) and log records."""
         self._publish(nav, setpoint, wind_est)
         if self.log is not None:
             self._log_step(t_us, nav, setpoint, wind_est, records, solve)

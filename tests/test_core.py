@@ -149,3 +149,84 @@ def test_the_wind_estimator_gets_the_attitude_rates_and_gates_roll_manoeuvres(mi
     assert 1 <= diag.gated <= 0.2 * diag.steps, (diag.gated, diag.steps)
     wind_ned, _, _ = wind.estimate()
     assert abs(wind_ned[1] - 6.0) < 0.5 and abs(wind_ned[0]) < 0.5     # still the 6 m/s westerly
+
+
+class _SpyWind:
+    """A wind source that records, per frame, whether the answer had already left when its
+    ``on_frame`` ran (it estimates nothing: the core flies on calm air)."""
+    name = "spy"
+
+    def __init__(self):
+        self.calls = 0
+
+    def on_frame(self, meas, kinds):
+        self.calls += 1
+
+    def estimate(self):
+        return None
+
+
+def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_after(mission):
+    """``Core.answer`` returns the lone answer of a frame whose command is held (5 frames in
+    6), before the wind estimator sees the frame and before the GCS streams (``complete``
+    does them); on a control frame the estimator runs first (the step needs the frame), the
+    streams still after. The
+    outbound of answer + complete is what ``handle`` returns (tests/test_replay.py compares
+    the companion process, which uses the split, with ``handle`` byte for byte)."""
+    sc, fdm, enc, link = bridge_for(mission)
+    wind = _SpyWind()
+    core = started_core(mission, wind=wind)
+    reference = started_core(mission, wind=_SpyWind())
+    held = control = 0
+    from_core = Parser()
+    for k in range(120):
+        enc.send_frame(k, fdm.state())
+        for r in Parser().parse(link.datagram):
+            if r.msg.get_type() != "HIL_SENSOR":
+                assert core.handle(r.raw, r.msg, "bridge") == reference.handle(r.raw, r.msg,
+                                                                               "bridge")
+                continue
+            before = wind.calls
+            first = core.answer(r.raw, r.msg, "bridge")
+            assert [peer for peer, _ in first] == ["bridge"]   # the streams wait
+            if wind.calls == before:       # answered first: the work waits for complete()
+                held += 1
+            else:
+                control += 1
+            rest = core.complete()
+            assert wind.calls == before + 1 and core._deferred is None
+            assert first + rest == reference.handle(r.raw, r.msg, "bridge")
+            for a in from_core.parse(first[0][1]):
+                fdm.set_controls(list(a.msg.controls[:4]))
+        fdm.step()
+    assert (held, control) == (100, 20)
+
+
+def test_early_answers_are_the_answers_handle_gives_and_are_logged_in_place(mission, tmp_path):
+    """``Core.early_answer`` answers the held frames (5 in 6 once the measurements are ready)
+    from the datagram's bytes alone; the outbound of the whole run (bytes, sequence numbers)
+    and the log's records equal those of the same seeded run through ``Core.handle`` alone,
+    and no early answer goes unused (``early_answer_unused``: its certainty failed)."""
+    from companion.logger import FlightLog
+    from companion.logread import open_log
+
+    def run(early: bool):
+        sc, fdm, enc, link = bridge_for(mission, seed=5)
+        log = FlightLog(str(tmp_path / f"{early}.mcap"), metadata={"test": "early"})
+        core = started_core(mission, wind=make_wind_source("mhe"), log=log)
+        if not early:
+            core.early_answer = lambda datagram: None
+        sent = run_frames(core, fdm, enc, link, 240)
+        log.close()
+        return core, sent, list(open_log(tmp_path / f"{early}.mcap").messages())
+
+    (core, sent, logged), (_, sent_ref, logged_ref) = run(True), run(False)
+    assert sent == sent_ref
+
+    def record(m):   # the wall-clock solve times aside (docs/topics.md), everything
+        if m.topic.startswith("/mavlink/"):
+            return m.topic, m.log_time_ns, m.data
+        return m.topic, m.log_time_ns, {k: v for k, v in m.json().items() if k != "solve_time_s"}
+    assert [record(m) for m in logged] == [record(m) for m in logged_ref]
+    assert core.counters["early_answer_unused"] == 0
+    assert core.counters["early_answers"] >= 240 * 5 // 6 - 12
