@@ -21,7 +21,7 @@ import numpy as np
 from companion.flight.autopilot import Autopilot, Setpoint
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.pid_autopilot import PidAutopilot, PidTrim
-from companion.flight.state import state_and_wind
+from companion.flight.state import state_and_wind_floats
 from companion.measure import Measurements
 from companion.navigator import NavState
 
@@ -46,13 +46,11 @@ class MpcController:
 
     def step(self, dt: float, meas: Measurements, nav: NavState, setpoint: GuidanceOutput,
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
-        state, wind_body = state_and_wind(meas.gps.vel_ned, meas.attitude, meas.gyro,
-                                          nav.altitude, wind_ned)
-        cmd = self.autopilot.step(state, Setpoint(airspeed=setpoint.airspeed,
-                                                  altitude=setpoint.altitude,
-                                                  climb_rate=setpoint.climb_rate,
-                                                  bank=setpoint.lateral.bank), wind_body)
-        return [float(c) for c in cmd.controls], cmd.records()
+        state, wind_body = state_and_wind_floats(meas.gps.vel_ned, meas.attitude, meas.gyro,
+                                                 nav.altitude, wind_ned)
+        return self.autopilot.control(state, Setpoint(setpoint.airspeed, setpoint.altitude,
+                                                      setpoint.climb_rate, setpoint.lateral.bank),
+                                      wind_body)
 
 
 class PidController:

@@ -77,6 +77,7 @@ _WIND_SLOT = {"wind_u": "u", "wind_v": "v", "wind_w": "w"}
 CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 #: configuration fields used at run time only: changing them never rebuilds the controllers
 RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within")
+_PSI = STATE_NAMES.index("psi")
 
 
 @dataclass(frozen=True)
@@ -159,13 +160,9 @@ class Command:
 
     def records(self) -> list[dict]:
         """Diagnostics in the companion's /mpc/output form, one record per axis."""
-        out = []
-        for name, ax in (("mpc_lon", self.lon), ("mpc_lat", self.lat)):
-            out.append({"controller": name, "x": ax.theta.tolist(), "u": ax.u.tolist(),
-                        "region": ax.region, "source": "online" if ax.fallback else "explicit",
-                        "infeasible": ax.infeasible, "slack": ax.slack,
-                        "solve_time_s": ax.solve_time_s})
-        return out
+        return [_record(name, ax.theta.tolist(), ax.u.tolist(), ax.region, ax.infeasible,
+                        ax.slack, ax.clipped, ax.solve_time_s)
+                for name, ax in (("mpc_lon", self.lon), ("mpc_lat", self.lat))]
 
 
 #: the GCS parameters that scale the autopilot's weights: name -> (AutopilotConfig field, index
@@ -337,7 +334,17 @@ class Axis:
 
     def step(self, theta: np.ndarray) -> AxisResult:
         """One step at the parameter theta = [x; d] (float array, kept by the result): x the MPC
-        state (deviations), d its disturbance parameters. Returns absolute inputs.
+        state (deviations), d its disturbance parameters. Returns absolute inputs
+        (:meth:`solve` wrapped in an :class:`AxisResult`)."""
+        theta = np.asarray(theta, dtype=float)
+        u, region, infeasible, slack, clipped, seconds = self.solve(theta)
+        return AxisResult(u=np.array(u), region=region, fallback=region < 0,
+                          infeasible=infeasible, slack=slack, clipped=clipped,
+                          solve_time_s=seconds, theta=theta)
+
+    def solve(self, theta: np.ndarray) -> tuple[list[float], int, bool, float, bool, float]:
+        """:meth:`step` without the result object, the control step's call: (absolute inputs,
+        region (-1: online twin), infeasible, slack, clipped, solve time s) as plain floats.
 
         Kept lean (the law itself takes ~2 us, docs/mpqp.md): finiteness by one dot product
         with zeros (NaN exactly when an entry is NaN or infinite), the clip on plain floats
@@ -356,14 +363,22 @@ class Axis:
             elif finite:
                 z = self.law.twin.solve(theta)
         infeasible = z is None or not math.isfinite(z.dot(self._zero_z))
-        du = self._last if infeasible else mpc.first_input(z, theta).tolist()
-        slack = 0.0 if infeasible else float(z[-1])
-        clipped_du = [min(max(v, lo), hi) for v, lo, hi in zip(du, self._u_lo, self._u_hi)]
-        clipped = max(abs(c - v) for c, v in zip(clipped_du, du)) > 1e-9
-        self._last = clipped_du
-        return AxisResult(u=np.array([t + c for t, c in zip(self._u_trim, clipped_du)]),
-                          region=region, fallback=region < 0, infeasible=infeasible, slack=slack,
-                          clipped=clipped, solve_time_s=time.perf_counter() - t0, theta=theta)
+        if infeasible:
+            du, slack = self._last, 0.0
+        elif mpc.delta_u:
+            du, slack = mpc.first_input(z, theta).tolist(), float(z[-1])
+        else:                                      # the first move is z's head
+            zl = z.tolist()
+            du, slack = zl[:len(self._u_trim)], zl[-1]
+        u, last, clipped = [], [], False
+        for v, lo, hi, trim in zip(du, self._u_lo, self._u_hi, self._u_trim):
+            c = lo if v < lo else hi if v > hi else v
+            if abs(c - v) > 1e-9:
+                clipped = True
+            last.append(c)
+            u.append(trim + c)
+        self._last = last
+        return u, region, infeasible, slack, clipped, time.perf_counter() - t0
 
     def reset(self) -> None:
         self._last = [0.0] * len(self._u_trim)
@@ -449,8 +464,14 @@ class Autopilot:
                  base: AutopilotConfig | None = None):
         self.model, self.config, self.lon, self.lat, self.info = model, cfg, lon, lat, info
         self.dt = model.dt
-        self._ix = {name: model.states.index(name) for name in STATE_NAMES}
+        if tuple(model.states) != STATE_NAMES:
+            raise ValueError(f"autopilot: the linear model's states {list(model.states)} are not "
+                             f"in the order of companion.flight.state: {list(STATE_NAMES)}")
         self._trim_x = [float(model.trim[n]) for n in STATE_NAMES]
+        #: the trim values _mpc_states reads, as plain floats
+        self._trim_lists = tuple(float(model.trim[n]) for n in
+                                 ("u", "w", "q", "theta", "v", "p", "r", "phi", "airspeed"))
+        self._cos_alpha_trim = math.cos(model.trim["alpha"])
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
@@ -506,7 +527,7 @@ class Autopilot:
         if ref.bank is not None:
             phi = float(ref.bank)
         elif ref.heading is not None:
-            err = (ref.heading - state[self._ix["psi"]] + math.pi) % (2 * math.pi) - math.pi
+            err = (ref.heading - state[_PSI] + math.pi) % (2 * math.pi) - math.pi
             phi = math.atan(airspeed * self.config.heading_gain * err / GRAVITY)
         else:
             phi = 0.0
@@ -516,61 +537,92 @@ class Autopilot:
         return max(-limit, min(limit, phi))
 
     def step(self, state, ref: Setpoint, wind_body=None, airspeed: float | None = None) -> Command:
-        """One 20 Hz step (``model.dt``): see the module docstring for the arguments.
+        """One 20 Hz step (``model.dt``): see the module docstring for the arguments
+        (:meth:`control`'s step, its results as a :class:`Command`)."""
+        x = np.asarray(state, dtype=float).reshape(len(STATE_NAMES)).tolist()
+        wind = None if wind_body is None else \
+            np.asarray(wind_body, dtype=float).reshape(3).tolist()
+        lon_theta, lat_theta, lon, lat = self._solve(x, ref, wind, airspeed)
+        axes = [AxisResult(u=np.array(r[0]), region=r[1], fallback=r[1] < 0, infeasible=r[2],
+                           slack=r[3], clipped=r[4], solve_time_s=r[5], theta=np.array(theta))
+                for theta, r in ((lon_theta, lon), (lat_theta, lat))]
+        inputs = dict(zip(LON_INPUTS, lon[0])) | dict(zip(LAT_INPUTS, lat[0]))
+        return Command(controls=self.to_contract(inputs), inputs=inputs, lon=axes[0], lat=axes[1],
+                       bank_ref=lat_theta[-1])
+
+    def control(self, state: list[float], ref: Setpoint, wind_body: list[float] | None = None,
+                airspeed: float | None = None) -> tuple[list[float], list[dict]]:
+        """:meth:`step` on plain floats, the control loop's call: ``state`` the (10,) state
+        and ``wind_body`` the body-axis wind as float lists (``companion.flight.state.
+        state_and_wind_floats``). Returns (the 4 normalised contract controls, the
+        ``/mpc/output`` records of :meth:`Command.records`), the same values as :meth:`step`'s.
 
         The glue around the two explicit laws runs on plain floats (the arrays here have 3 to
         10 entries, where a numpy call costs more than the arithmetic)."""
-        x = np.asarray(state, dtype=float).reshape(len(STATE_NAMES)).tolist()
-        x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
+        lon_theta, lat_theta, lon, lat = self._solve(state, ref, wind_body, airspeed)
+        (d_e, d_t), (d_a, d_r) = lon[0], lat[0]
+        return self._contract(d_a, d_e, d_r, d_t), [
+            _record("mpc_lon", lon_theta, *lon), _record("mpc_lat", lat_theta, *lat)]
+
+    def _solve(self, x: list[float], ref: Setpoint, wind_body: list[float] | None,
+               airspeed: float | None) -> tuple[list[float], list[float], tuple, tuple]:
+        """(lon theta, lat theta, lon :meth:`Axis.solve`, lat :meth:`Axis.solve`) of one step:
+        non-finite states replaced by trim, both laws, integrators and counters advanced."""
+        if not math.isfinite(sum(x)):      # a sum of finite floats is finite unless it overflows
+            x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
         wind = self._wind(x, wind_body, airspeed)
         lon_theta, lat_theta = self._mpc_states(x, ref, wind)
-        lon = self.lon.step(np.array(lon_theta))
-        lat = self.lat.step(np.array(lat_theta))
+        lon = self.lon.solve(np.array(lon_theta))
+        lat = self.lat.solve(np.array(lat_theta))
         self._integrate(lon_theta, lat_theta)
-        self._count(lon, lat)
-        inputs = dict(zip(LON_INPUTS, lon.u.tolist())) | dict(zip(LAT_INPUTS, lat.u.tolist()))
-        return Command(controls=self.to_contract(inputs), inputs=inputs, lon=lon, lat=lat,
-                       bank_ref=lat_theta[-1])
+        c = self.counters
+        c["steps"] += 1
+        c["fallbacks"] += (lon[1] < 0) + (lat[1] < 0)
+        c["infeasible"] += lon[2] + lat[2]
+        c["clipped"] += lon[4] + lat[4]
+        c["slack"] += (lon[3] > 1e-6) + (lat[3] > 1e-6)
+        return lon_theta, lat_theta, lon, lat
 
-    def _wind(self, x, wind_body, airspeed) -> list[float]:
+    def _wind(self, x: list[float], wind_body: list[float] | None, airspeed) -> list[float]:
         """The body-axis wind the MPCs use, m/s: the estimate when given and ``use_wind``;
         otherwise, with a measured ``airspeed``, only its along-body part u - V cos(alpha_trim)
         (what a pitot tells without a wind estimate); otherwise calm."""
         if wind_body is not None and self.config.use_wind:
-            w = np.asarray(wind_body, dtype=float).reshape(3).tolist()
-            return [v if math.isfinite(v) else 0.0 for v in w]
+            if math.isfinite(sum(wind_body)):
+                return wind_body
+            return [v if math.isfinite(v) else 0.0 for v in wind_body]
         wind = [0.0, 0.0, 0.0]
         if airspeed is not None and math.isfinite(airspeed) and airspeed > 1.0:
-            wind[0] = x[self._ix["u"]] - airspeed * math.cos(self.model.trim["alpha"])
+            wind[0] = x[0] - airspeed * self._cos_alpha_trim
         return wind
 
-    def _mpc_states(self, x, ref: Setpoint, wind) -> tuple[list[float], list[float]]:
+    def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float]
+                    ) -> tuple[list[float], list[float]]:
         """The parameters theta = [x; d] of the longitudinal and lateral MPCs (module
-        docstring), as float lists; ``x`` the model state (absolute), ``wind`` body axes."""
-        t, ix = self.model.trim, self._ix
-        u_a = (x[ix["u"]] - t["u"]) - wind[0]
-        v_a = (x[ix["v"]] - t["v"]) - wind[1]
-        w_a = (x[ix["w"]] - t["w"]) - wind[2]
+        docstring), as float lists; ``x`` the model state (absolute, in ``STATE_NAMES``
+        order), ``wind`` body axes."""
+        u, w, q, theta, h, v, p, r, phi, _ = x
+        t_u, t_w, t_q, t_theta, t_v, t_p, t_r, t_phi, t_airspeed = self._trim_lists
+        u_a = (u - t_u) - wind[0]
+        v_a = (v - t_v) - wind[1]
+        w_a = (w - t_w) - wind[2]
         # the airspeed setpoint as a u_a setpoint at the present alpha (trim is in still air)
-        ua, wa = t["u"] + u_a, t["w"] + w_a
-        cos_alpha = ua / math.hypot(ua, wa) if ua > 1.0 else math.cos(t["alpha"])
-        r_u = _finite(ref.airspeed, t["airspeed"]) * cos_alpha - t["u"]
-        h = x[ix["h"]]
+        ua, wa = t_u + u_a, t_w + w_a
+        cos_alpha = ua / math.hypot(ua, wa) if ua > 1.0 else self._cos_alpha_trim
+        r_u = _finite(ref.airspeed, t_airspeed) * cos_alpha - t_u
         e_h = h - _finite(ref.altitude, h)
         s = self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0)
         xi = self._xi
-        lon = [u_a, w_a, x[ix["q"]] - t["q"], x[ix["theta"]] - t["theta"], e_h, xi[0], xi[1],
-               s, r_u]
-        phi_r = self.bank_reference(x, ref, math.hypot(ua, t["v"] + v_a, wa))
-        lat = [v_a, x[ix["p"]] - t["p"], x[ix["r"]] - t["r"], x[ix["phi"]] - t["phi"], xi[2],
-               phi_r]
+        lon = [u_a, w_a, q - t_q, theta - t_theta, e_h, xi[0], xi[1], s, r_u]
+        phi_r = self.bank_reference(x, ref, math.hypot(ua, t_v + v_a, wa))
+        lat = [v_a, p - t_p, r - t_r, phi - t_phi, xi[2], phi_r]
         return lon, lat
 
     def _wind_climb_rate(self, x, wind) -> float:
         """The wind's part of the ground climb rate, m/s: the G_a row of h (= sin(theta) wind_u
         - cos(theta) wind_w at trim) evaluated at the present attitude, -wind_down, so a
         horizontal wind adds nothing in a bank either."""
-        phi, theta = x[self._ix["phi"]], x[self._ix["theta"]]
+        phi, theta = x[8], x[3]          # STATE_NAMES order
         ct = math.cos(theta)
         return -(-math.sin(theta) * wind[0] + math.sin(phi) * ct * wind[1]
                  + math.cos(phi) * ct * wind[2])
@@ -578,29 +630,35 @@ class Autopilot:
     def _integrate(self, lon_theta: list[float], lat_theta: list[float]) -> None:
         """Integrators of the tracking errors (u_a - r_u, e_h, phi - phi_ref); conditional (only
         small errors integrate) and clamped to the explicit box (anti-windup)."""
-        err = (lon_theta[0] - lon_theta[8], lon_theta[4], lat_theta[3] - lat_theta[5])
         dt = self.dt
-        self._xi = [min(max(xi + dt * (e if abs(e) < within else 0.0), -hi), hi)
-                    for xi, e, within, hi in zip(self._xi, err, self.config.integrate_within,
-                                                  self._xi_hi)]
-
-    def _count(self, lon: AxisResult, lat: AxisResult) -> None:
-        c = self.counters
-        c["steps"] += 1
-        c["fallbacks"] += lon.fallback + lat.fallback
-        c["infeasible"] += lon.infeasible + lat.infeasible
-        c["clipped"] += lon.clipped + lat.clipped
-        c["slack"] += (lon.slack > 1e-6) + (lat.slack > 1e-6)
+        out = []
+        for xi, e, within, hi in zip(self._xi, (lon_theta[0] - lon_theta[8], lon_theta[4],
+                                                lat_theta[3] - lat_theta[5]),
+                                     self.config.integrate_within, self._xi_hi):
+            out.append(min(max(xi + dt * (e if abs(e) < within else 0.0), -hi), hi))
+        self._xi = out
 
     def to_contract(self, inputs: dict[str, float]) -> np.ndarray:
         """Model inputs (rad, throttle) -> normalised contract controls (4,), clipped."""
+        return np.array(self._contract(*(inputs[n] for n in CONTRACT_ORDER)))
+
+    def _contract(self, delta_a: float, delta_e: float, delta_r: float,
+                  delta_t: float) -> list[float]:
+        """:meth:`to_contract` of the four inputs (``CONTRACT_ORDER``), as a float list."""
         dmax = self.config.deflection_max
-        out = []
-        for n in CONTRACT_ORDER:
-            c = inputs[n] if n == "delta_t" else inputs[n] / dmax
-            c = c if math.isfinite(c) else 0.0
-            out.append(min(max(c, 0.0 if n == "delta_t" else -1.0), 1.0))
-        return np.array(out)
+        a, e, r = delta_a / dmax, delta_e / dmax, delta_r / dmax
+        if not math.isfinite(a + e + r + delta_t):    # NaN or infinite somewhere: 0 there
+            a, e, r, delta_t = (c if math.isfinite(c) else 0.0 for c in (a, e, r, delta_t))
+        return [min(max(a, -1.0), 1.0), min(max(e, -1.0), 1.0), min(max(r, -1.0), 1.0),
+                min(max(delta_t, 0.0), 1.0)]
+
+
+def _record(name: str, theta: list[float], u: list[float], region: int, infeasible: bool,
+            slack: float, clipped: bool, solve_time_s: float) -> dict:
+    """One axis's ``/mpc/output`` diagnostics record (``clipped`` is not part of it)."""
+    return {"controller": name, "x": theta, "u": u, "region": region,
+            "source": "online" if region < 0 else "explicit", "infeasible": infeasible,
+            "slack": slack, "solve_time_s": solve_time_s}
 
 
 def _finite(value, default: float) -> float:

@@ -16,24 +16,36 @@ from companion.flight.wind import dcm_rows
 STATE_NAMES = ("u", "w", "q", "theta", "h", "v", "p", "r", "phi", "psi")
 
 
-def _to_body(rows, vector) -> list[float]:
+def _to_body(rows, x: float, y: float, z: float) -> list[float]:
     """R' v on plain floats, R the body -> NED rotation given by its rows (``dcm_rows``; numpy's
     call overhead exceeds the arithmetic of a 3 x 3)."""
-    x, y, z = (float(c) for c in vector)
     r0, r1, r2 = rows
-    return [r0[i] * x + r1[i] * y + r2[i] * z for i in range(3)]
+    return [r0[0] * x + r1[0] * y + r2[0] * z, r0[1] * x + r1[1] * y + r2[1] * z,
+            r0[2] * x + r1[2] * y + r2[2] * z]
+
+
+def state_and_wind_floats(vel_ned, attitude, gyro, altitude: float,
+                          wind_ned=None) -> tuple[list[float], list[float] | None]:
+    """:func:`state_and_wind` as plain-float lists (the control step's call: the autopilot
+    works on floats), the rotation computed once."""
+    phi, theta, psi = (float(a) for a in attitude)
+    rows = dcm_rows(phi, theta, psi)
+    vn, ve, vd = vel_ned
+    u, v, w = _to_body(rows, float(vn), float(ve), float(vd))
+    p, q, r = gyro
+    state = [u, w, float(q), theta, float(altitude), v, float(p), float(r), phi, psi]
+    if wind_ned is None:
+        return state, None
+    wn, we, wd = wind_ned
+    return state, _to_body(rows, float(wn), float(we), float(wd))
 
 
 def state_and_wind(vel_ned, attitude, gyro, altitude: float,
                    wind_ned=None) -> tuple[np.ndarray, np.ndarray | None]:
     """(:func:`state_from_measurements`, :func:`wind_to_body` of ``wind_ned`` or None), the
     rotation computed once."""
-    phi, theta, psi = (float(a) for a in attitude)
-    rows = dcm_rows(phi, theta, psi)
-    u, v, w = _to_body(rows, vel_ned)
-    p, q, r = (float(g) for g in gyro)
-    state = np.array([u, w, q, theta, float(altitude), v, p, r, phi, psi])
-    return state, None if wind_ned is None else np.array(_to_body(rows, wind_ned))
+    state, wind = state_and_wind_floats(vel_ned, attitude, gyro, altitude, wind_ned)
+    return np.array(state), None if wind is None else np.array(wind)
 
 
 def state_from_measurements(vel_ned, attitude, gyro, altitude: float) -> np.ndarray:
@@ -47,4 +59,5 @@ def state_from_measurements(vel_ned, attitude, gyro, altitude: float) -> np.ndar
 def wind_to_body(wind_ned, attitude) -> np.ndarray:
     """Wind NED (m/s, the velocity the air moves with) -> body axes (wind_u, wind_v, wind_w)."""
     phi, theta, psi = (float(a) for a in attitude)
-    return np.array(_to_body(dcm_rows(phi, theta, psi), wind_ned))
+    wn, we, wd = wind_ned
+    return np.array(_to_body(dcm_rows(phi, theta, psi), float(wn), float(we), float(wd)))
