@@ -64,6 +64,13 @@ def replan_needed(old_wind: tuple[float, float] | None, new_wind: tuple[float, f
     return abs(math.hypot(*new_wind) - math.hypot(*old_wind)) > threshold
 
 
+def cross_track_of(p: tuple[float, float], north: float, east: float, heading: float) -> float:
+    """Signed distance (m, + right) of ``p`` from the line through (north, east) along
+    ``heading`` (rad): the cross-track error about that path point."""
+    r = _right(heading)
+    return (p[0] - north) * r[0] + (p[1] - east) * r[1]
+
+
 def _unit(h: float) -> tuple[float, float]:
     return math.cos(h), math.sin(h)
 
@@ -91,9 +98,13 @@ class Line:
     start: tuple[float, float]
     heading: float
     length: float
+    _u: tuple[float, float] = field(init=False, repr=False, compare=False)  # _unit(heading)
+
+    def __post_init__(self):
+        object.__setattr__(self, "_u", _unit(self.heading))
 
     def point(self, t: float) -> tuple[float, float]:
-        u = _unit(self.heading)
+        u = self._u
         return self.start[0] + t * u[0], self.start[1] + t * u[1]
 
     def heading_at(self, t: float) -> float:
@@ -104,9 +115,14 @@ class Line:
 
     def closest(self, p: tuple[float, float], lo: float, hi: float, hint: float | None) -> float:
         """Distance along the line of the point nearest ``p`` within [lo, hi]."""
-        u = _unit(self.heading)
-        t = (p[0] - self.start[0]) * u[0] + (p[1] - self.start[1]) * u[1]
-        return min(max(t, lo), hi)
+        return self.nearest(p, lo, hi, hint)[0]
+
+    def nearest(self, p: tuple[float, float], lo: float, hi: float,
+                hint: float | None) -> tuple[float, float]:
+        """(:meth:`closest`, the distance from ``p`` to that point, m)."""
+        u, (n0, e0) = self._u, self.start
+        t = min(max((p[0] - n0) * u[0] + (p[1] - e0) * u[1], lo), hi)
+        return t, math.hypot(n0 + t * u[0] - p[0], e0 + t * u[1] - p[1])
 
 
 @dataclass(frozen=True)
@@ -143,19 +159,32 @@ class Arc:
     def closest(self, p: tuple[float, float], lo: float, hi: float, hint: float | None) -> float:
         """Distance along the arc of the point nearest ``p`` within [lo, hi] (finite); on a multi-turn
         arc the candidate nearest ``hint`` (else the first) wins, so progress never skips a turn."""
-        phi = math.atan2(p[1] - self.center[1], p[0] - self.center[0])
-        base = _ccw_mod(self.direction * (phi - self.start_angle)) * self.radius
-        period = TWO_PI * self.radius
+        return self.nearest(p, lo, hi, hint)[0]
+
+    def nearest(self, p: tuple[float, float], lo: float, hi: float,
+                hint: float | None) -> tuple[float, float]:
+        """(:meth:`closest`, the distance from ``p`` to that point, m). The candidates are the
+        projections of ``p`` on the circle (one per turn) within [lo, hi], and lo and hi; the
+        first of the least (distance rounded to 1e-6 m, |t - hint|) wins."""
+        (cn, ce), radius, direction, a0 = self.center, self.radius, self.direction, self.start_angle
+        pn, pe = p
+        phi = math.atan2(pe - ce, pn - cn)
+        base = _ccw_mod(direction * (phi - a0)) * radius
+        period = TWO_PI * radius
         ref = lo if hint is None else hint
         k = math.floor((ref - base) / period)
-        cands = [c for c in (base + j * period for j in (k - 1, k, k + 1, k + 2)) if lo <= c <= hi]
-        best, best_cost = lo, None
-        for t in (*cands, lo, hi):      # the first of the least (distance to 1e-6 m, |t - ref|)
-            q = self.point(t)
-            cost = (round(math.hypot(q[0] - p[0], q[1] - p[1]), 6), abs(t - ref))
-            if best_cost is None or cost < best_cost:
-                best, best_cost = t, cost
-        return best
+        ts = [c for c in (base + (k - 1) * period, base + k * period, base + (k + 1) * period,
+                          base + (k + 2) * period) if lo <= c <= hi]
+        ts += (lo, hi)
+        best = lo
+        best_d = best_r = best_off = None
+        for t in ts:
+            a = a0 + direction * t / radius        # point(t), written out
+            d = math.hypot(cn + radius * math.cos(a) - pn, ce + radius * math.sin(a) - pe)
+            r, off = round(d, 6), abs(t - ref)
+            if best_r is None or r < best_r or (r == best_r and off < best_off):
+                best, best_d, best_r, best_off = t, d, r, off
+        return best, best_d
 
 
 Segment = Line | Arc
@@ -388,8 +417,17 @@ class Path:
         return 0.0 if t > seg.length else seg.curvature(t)
 
     def pose(self, s: float) -> Pose:
-        n, e = self.point(s)
-        return Pose(n, e, self.heading(s))
+        """Position and tangent heading at ``s`` (:meth:`point`, :meth:`heading`)."""
+        return Pose(*self.point_heading(s)[:3])
+
+    def point_heading(self, s: float) -> tuple[float, float, float, float]:
+        """(north, east, tangent heading, curvature) at ``s`` (:meth:`point`, :meth:`heading`,
+        :meth:`curvature`), the segment located once."""
+        seg, t = self._locate(s)
+        n, e = self._point_on(seg, t)
+        if t > seg.length:
+            return n, e, seg.heading_at(seg.length), 0.0
+        return n, e, seg.heading_at(t), seg.curvature(t)
 
     def closest(self, p: tuple[float, float], s_hint: float | None = None,
                 behind: float = 50.0, ahead: float = 500.0) -> float:
@@ -411,24 +449,17 @@ class Path:
             a, b = max(lo - start, 0.0), min(hi - start, seg.length)
             if a > b:
                 continue
-            t = seg.closest(p, a, b, None if s_hint is None else s_hint - start)
-            q = seg.point(t)
-            d = math.hypot(q[0] - p[0], q[1] - p[1])
+            if type(seg) is Arc and best_d < math.inf and abs(math.hypot(
+                    p[0] - seg.center[0], p[1] - seg.center[1]) - seg.radius) > best_d + 1e-6:
+                continue      # its whole circle is farther than the best (rounding margin 1e-6 m)
+            t, d = seg.nearest(p, a, b, None if s_hint is None else s_hint - start)
             if d < best_d - 1e-9:
                 best, best_d = start + t, d
         return best
 
     def cross_track(self, p: tuple[float, float], s: float) -> float:
         """Signed cross-track error (m, + right of the path) of ``p`` about the path point at ``s``."""
-        return self.cross_track_heading(p, s)[0]
-
-    def cross_track_heading(self, p: tuple[float, float], s: float) -> tuple[float, float]:
-        """(:meth:`cross_track`, :meth:`heading`) at ``s``, the segment located once."""
-        seg, t = self._locate(s)
-        q = self._point_on(seg, t)
-        heading = seg.heading_at(min(t, seg.length))
-        r = _right(heading)
-        return (p[0] - q[0]) * r[0] + (p[1] - q[1]) * r[1], heading
+        return cross_track_of(p, *self.point_heading(s)[:3])
 
     def lookahead(self, s: float, distance: float) -> tuple[float, float]:
         """The path point ``distance`` metres ahead of ``s``."""

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.flight.dubins import G, Path, wrap_pi
+from companion.flight.dubins import G, Path, cross_track_of, wrap_pi
 from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan
 
 
@@ -51,6 +51,14 @@ def _wind_components(course: float, wind: tuple[float, float]) -> tuple[float, f
     return wind[0] * c + wind[1] * s, -wind[0] * s + wind[1] * c
 
 
+def _wca(course: float, airspeed: float, wind: tuple[float, float]) -> tuple[float, float, float]:
+    """(wind correction angle psi - chi rad, wind along the course m/s, crosswind / airspeed)
+    of :func:`wind_correction`."""
+    w_along, w_right = _wind_components(course, wind)
+    ratio = w_right / airspeed
+    return -math.asin(max(-1.0, min(1.0, ratio))), w_along, ratio
+
+
 def wind_correction(course: float, airspeed: float, wind: tuple[float, float]) -> WindTriangle:
     """Heading that makes good ``course`` at ``airspeed`` in ``wind`` (north, east m/s).
 
@@ -58,11 +66,9 @@ def wind_correction(course: float, airspeed: float, wind: tuple[float, float]) -
     right of the course) is cancelled by Va sin(psi - chi) = -w_r, so psi = chi - asin(w_r / Va),
     and the ground speed is Vg = Va cos(psi - chi) + w_along.
     """
-    w_along, w_right = _wind_components(course, wind)
-    ratio = w_right / airspeed
-    feasible = abs(ratio) <= 1.0
-    wca = -math.asin(max(-1.0, min(1.0, ratio)))
-    return WindTriangle(wrap_pi(course + wca), airspeed * math.cos(wca) + w_along, wca, feasible)
+    wca, w_along, ratio = _wca(course, airspeed, wind)
+    return WindTriangle(wrap_pi(course + wca), airspeed * math.cos(wca) + w_along, wca,
+                        abs(ratio) <= 1.0)
 
 
 def airspeed_for_groundspeed(groundspeed: float, course: float, wind: tuple[float, float]) -> float:
@@ -87,9 +93,11 @@ class LateralConfig:
     g: float = G
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class LateralCommand:
-    """One lateral guidance output (see the module docstring for frames and signs)."""
+    """One lateral guidance output (see the module docstring for frames and signs). Read-only
+    by convention: not frozen, as a frozen dataclass of 12 fields takes 2.5 us longer to make
+    (every control step makes one)."""
     s: float  # along-track progress, m
     cross_track: float  # m, + right of the path
     course: float  # commanded course over ground (line of sight to the point ahead), rad
@@ -100,6 +108,8 @@ class LateralCommand:
     target: tuple[float, float]  # the pursued point (north, east) m
     path_heading: float  # tangent heading of the path at s, rad
     wca: float  # wind correction angle, rad
+    path_point: tuple[float, float]  # the path point at s (north, east) m
+    path_curvature: float  # signed curvature of the path at s, 1/m (+ right turn)
 
 
 class LateralGuidance:
@@ -113,27 +123,27 @@ class LateralGuidance:
     def update(self, position: tuple[float, float], ground_velocity: tuple[float, float],
                airspeed: float, wind: tuple[float, float]) -> LateralCommand:
         """Command for the aircraft at ``position`` moving at ``ground_velocity`` (north, east)."""
-        cfg = self.config
+        cfg, path = self.config, self.path
         vg = max(math.hypot(*ground_velocity), 1.0)
         lookahead = max(cfg.min_lookahead, cfg.lookahead_time * vg)
-        s = self.path.closest(position, self.s, behind=0.0, ahead=cfg.search_ahead) \
-            if self.s is not None else self.path.closest(position)
+        s = path.closest(position, self.s, behind=0.0, ahead=cfg.search_ahead) \
+            if self.s is not None else path.closest(position)
         self.s = s
-        target = self.path.lookahead(s, lookahead)
+        target = path.lookahead(s, lookahead)
         dn, de = target[0] - position[0], target[1] - position[1]
         dist = max(math.hypot(dn, de), 1e-3)
         los = math.atan2(de, dn)
         eta = wrap_pi(los - math.atan2(ground_velocity[1], ground_velocity[0]))
         accel = 2.0 * vg * vg * math.sin(eta) / dist
-        tri = wind_correction(los, airspeed, wind)
-        bank = math.atan(accel / (cfg.g * max(math.cos(tri.wca), 0.2)))
+        wca = _wca(los, airspeed, wind)[0]
+        bank = math.atan(accel / (cfg.g * max(math.cos(wca), 0.2)))
         bank = max(-cfg.bank_limit, min(cfg.bank_limit, bank))
-        cross_track, path_heading = self.path.cross_track_heading(position, s)
-        return LateralCommand(s=s, cross_track=cross_track, course=los,
-                              heading=tri.heading, bank=bank,
+        n, e, path_heading, curvature = path.point_heading(s)
+        return LateralCommand(s=s, cross_track=cross_track_of(position, n, e, path_heading),
+                              course=los, heading=wrap_pi(los + wca), bank=bank,
                               yaw_rate=cfg.g * math.tan(bank) / max(airspeed, 1.0),
-                              lateral_accel=accel, target=target,
-                              path_heading=path_heading, wca=tri.wca)
+                              lateral_accel=accel, target=target, path_heading=path_heading,
+                              wca=wca, path_point=(n, e), path_curvature=curvature)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,9 +226,10 @@ class GuidanceConfig:
     speed: SpeedConfig = SpeedConfig()
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class GuidanceOutput:
-    """Setpoints for the autopilot, and mission progress."""
+    """Setpoints for the autopilot, and mission progress (read-only by convention, not frozen
+    for speed, as :class:`LateralCommand`)."""
     lateral: LateralCommand
     altitude: float  # reference, m AMSL
     climb_rate: float  # reference, m/s (up positive)
