@@ -312,8 +312,6 @@ class Axis:
                                                                               self.u_hi))
         self._last = [0.0] * len(self._u_trim)     # the last good deviation, held on a failure
         self._hint = -1
-        self._zero_theta = np.zeros(mpc.n_theta)
-        self._zero_z = np.zeros(solution.n_z)
         #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
         #: from the last region, the table scan when it finds none (faster here than the tree)
         self.evaluate = solution.hinted("table")
@@ -337,38 +335,40 @@ class Axis:
         state (deviations), d its disturbance parameters. Returns absolute inputs
         (:meth:`solve` wrapped in an :class:`AxisResult`)."""
         theta = np.asarray(theta, dtype=float)
-        u, region, infeasible, slack, clipped, seconds = self.solve(theta)
+        u, region, infeasible, slack, clipped, seconds = self.solve(theta.tolist())
         return AxisResult(u=np.array(u), region=region, fallback=region < 0,
                           infeasible=infeasible, slack=slack, clipped=clipped,
                           solve_time_s=seconds, theta=theta)
 
-    def solve(self, theta: np.ndarray) -> tuple[list[float], int, bool, float, bool, float]:
-        """:meth:`step` without the result object, the control step's call: (absolute inputs,
-        region (-1: online twin), infeasible, slack, clipped, solve time s) as plain floats.
+    def solve(self, theta: list[float]) -> tuple[list[float], int, bool, float, bool, float]:
+        """:meth:`step` on a float list, without the result object, the control step's call:
+        (absolute inputs, region (-1: online twin), infeasible, slack, clipped, solve time s).
 
-        Kept lean (the law itself takes ~2 us, docs/mpqp.md): finiteness by one dot product
-        with zeros (NaN exactly when an entry is NaN or infinite), the clip on plain floats
-        (what np.clip computes for finite values, without its overhead)."""
+        Kept lean (the law itself takes ~2 us, docs/mpqp.md): no numpy call but the law's own
+        (a cold numpy call costs microseconds: docs/autopilot.md); finiteness by a sum (finite
+        unless an entry is NaN or infinite, or it overflows: then entry by entry), the clip on
+        plain floats (what np.clip computes for finite values, without its overhead)."""
         t0 = time.perf_counter()
-        finite = math.isfinite(theta.dot(self._zero_theta))
+        finite = _all_finite(theta)
+        array = np.array(theta)
         mpc = self.mpc
         if self.retuned is not None:               # other weights: online, every step
             twin = self.retuned[0]
             mpc = twin.mpc
-            z, region = (twin.solve(theta) if finite else None), -1
+            z, region = (twin.solve(array) if finite else None), -1
         else:
-            z, region = self.evaluate(theta, self._hint) if finite else (None, -1)
+            z, region = self.evaluate(array, self._hint) if finite else (None, -1)
             if region >= 0:
                 self._hint = region
             elif finite:
-                z = self.law.twin.solve(theta)
-        infeasible = z is None or not math.isfinite(z.dot(self._zero_z))
+                z = self.law.twin.solve(array)
+        zl = None if z is None else z.tolist()
+        infeasible = zl is None or not _all_finite(zl)
         if infeasible:
             du, slack = self._last, 0.0
         elif mpc.delta_u:
-            du, slack = mpc.first_input(z, theta).tolist(), float(z[-1])
+            du, slack = mpc.first_input(z, array).tolist(), zl[-1]
         else:                                      # the first move is z's head
-            zl = z.tolist()
             du, slack = zl[:len(self._u_trim)], zl[-1]
         u, last, clipped = [], [], False
         for v, lo, hi, trim in zip(du, self._u_lo, self._u_hi, self._u_trim):
@@ -568,12 +568,12 @@ class Autopilot:
                airspeed: float | None) -> tuple[list[float], list[float], tuple, tuple]:
         """(lon theta, lat theta, lon :meth:`Axis.solve`, lat :meth:`Axis.solve`) of one step:
         non-finite states replaced by trim, both laws, integrators and counters advanced."""
-        if not math.isfinite(sum(x)):      # a sum of finite floats is finite unless it overflows
+        if not _all_finite(x):
             x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
         wind = self._wind(x, wind_body, airspeed)
         lon_theta, lat_theta = self._mpc_states(x, ref, wind)
-        lon = self.lon.solve(np.array(lon_theta))
-        lat = self.lat.solve(np.array(lat_theta))
+        lon = self.lon.solve(lon_theta)
+        lat = self.lat.solve(lat_theta)
         self._integrate(lon_theta, lat_theta)
         c = self.counters
         c["steps"] += 1
@@ -588,7 +588,7 @@ class Autopilot:
         otherwise, with a measured ``airspeed``, only its along-body part u - V cos(alpha_trim)
         (what a pitot tells without a wind estimate); otherwise calm."""
         if wind_body is not None and self.config.use_wind:
-            if math.isfinite(sum(wind_body)):
+            if _all_finite(wind_body):
                 return wind_body
             return [v if math.isfinite(v) else 0.0 for v in wind_body]
         wind = [0.0, 0.0, 0.0]
@@ -659,6 +659,12 @@ def _record(name: str, theta: list[float], u: list[float], region: int, infeasib
     return {"controller": name, "x": theta, "u": u, "region": region,
             "source": "online" if region < 0 else "explicit", "infeasible": infeasible,
             "slack": slack, "solve_time_s": solve_time_s}
+
+
+def _all_finite(values: list[float]) -> bool:
+    """True when every entry is finite: their sum is (a sum of finite floats is finite unless
+    it overflows), or else each one is."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 def _finite(value, default: float) -> float:
