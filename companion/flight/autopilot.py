@@ -312,9 +312,11 @@ class Axis:
                                                                               self.u_hi))
         self._last = [0.0] * len(self._u_trim)     # the last good deviation, held on a failure
         self._hint = -1
-        #: the explicit law as step calls it, (theta, hint) -> (z or None, region): the walk
-        #: from the last region, the table scan when it finds none (faster here than the tree)
-        self.evaluate = solution.hinted("table")
+        #: the explicit law as step calls it, (theta, hint) -> (z as a float list or None,
+        #: region): the walk from the last region (``RegionWalk.lists``), the table scan when it
+        #: finds none (faster here than the tree); what ``solution.hinted("table")`` answers
+        self.evaluate = solution.walk.lists(
+            lambda theta: solution.evaluate_region(theta, -1, "table"))
         #: (the online twin of the MPC, its weights) when retuned to weights the explicit law
         #: was not built for (the twin's ``mpc`` is that MPC)
         self.retuned: tuple | None = None
@@ -362,7 +364,7 @@ class Axis:
                 self._hint = region
             elif finite:
                 z = self.law.twin.solve(array)
-        zl = None if z is None else z.tolist()
+        zl = z if z is None or type(z) is list else z.tolist()      # the twin's: an array
         infeasible = zl is None or not _all_finite(zl)
         if infeasible:
             du, slack = self._last, 0.0

@@ -410,35 +410,59 @@ class RegionWalk:
         other.evaluate = other._stacked()
         return other
 
-    def _stacked(self) -> Callable[[np.ndarray, int], tuple]:
-        """:meth:`evaluate` for this walk's fallback: a closure over local names (no attribute
-        look-ups), the hint's test written out so that a hit sets up no loop."""
-        data, tol, steps, n, fallback = (self._data, self.tol, self.max_steps, self.n_regions,
-                                         self.fallback)
+    def lists(self, fallback: Callable[[np.ndarray], tuple] | None = None
+              ) -> Callable[[np.ndarray, int], tuple]:
+        """:meth:`evaluate` (with ``fallback``, default this walk's) answering z as a float list
+        (``fallback``'s z is converted): the same region and z values, in fewer numpy calls for
+        a caller that works on floats (the residuals go to Python in one ``tolist``, their
+        maximum taken there; a numpy call costs microseconds with cold caches)."""
+        fallback = fallback or self.fallback
 
-        def walk(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
-            for _ in range(steps - 1):
-                if r < 0:
-                    break
-                M, c, m, nb, apart = data[r]
-                v = M.dot(theta) - c
-                i = v[:m].argmax()
-                if v[i] <= tol:
-                    return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
-                r = nb[i]
-            return fallback(theta)
+        def listed(theta: np.ndarray) -> tuple[list[float] | None, int]:
+            z, region = fallback(theta)
+            return (None if z is None else np.asarray(z).tolist()), region
+        return self._stacked(listed, as_list=True)
+
+    def _stacked(self, fallback: Callable[[np.ndarray], tuple] | None = None,
+                 as_list: bool = False) -> Callable[[np.ndarray, int], tuple]:
+        """:meth:`evaluate` for ``fallback`` (default this walk's), z as an array or (``as_list``)
+        a float list: a closure over local names (no attribute look-ups)."""
+        data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
+        fallback = fallback or self.fallback
+
+        def visit(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
+            """(z, r) when theta is in region r, else (None, the neighbour to walk to)."""
+            M, c, m, nb, apart = data[r]
+            v = M.dot(theta) - c
+            i = v[:m].argmax()
+            if v[i] <= tol:
+                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
+            return None, nb[i]
+
+        def visit_list(theta: np.ndarray, r: int) -> tuple[list[float] | None, int]:
+            M, c, m, nb, apart = data[r]
+            v = (M.dot(theta) - c).tolist()
+            head = v[:m]
+            top = max(head)                 # argmax: the first of the largest, as list.index
+            if top <= tol:
+                return (v[m:] if apart is None else
+                        (apart[0].dot(theta) + apart[1]).tolist()), r
+            return None, nb[head.index(top)]
+
+        step = visit_list if as_list else visit
 
         def evaluate(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
             """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
             ``theta``: a float ndarray (d,). One product per region visited."""
-            if not 0 <= hint < n:
-                return fallback(theta)
-            M, c, m, nb, apart = data[hint]
-            v = M.dot(theta) - c
-            i = v[:m].argmax()
-            if v[i] <= tol:
-                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
-            return walk(theta, nb[i])
+            r = hint if 0 <= hint < n else OUTSIDE
+            for _ in range(steps):
+                if r < 0:
+                    break
+                z, r_next = step(theta, r)
+                if z is not None:
+                    return z, r
+                r = r_next
+            return fallback(theta)
         return evaluate
 
     def law(self, fallback: Callable[[np.ndarray], tuple] | None = None
