@@ -388,3 +388,64 @@ def test_build_command_reports_and_caches(cache, capsys):
     assert out.startswith("cached: ") and "lon" in out and "lat" in out
     assert main(["build", "--cache", str(cache), "--model", str(cache / "missing.json")]) == 2
     assert "missing.json" in capsys.readouterr().err
+
+
+def test_control_on_floats_is_bitwise_step(cache):
+    """``Autopilot.control`` (the control loop's float path, fed by ``state_and_wind_floats``)
+    and ``Autopilot.step`` (arrays in, ``Command`` out) are one computation: two autopilots fed
+    the same draws (inside and outside the explicit boxes, NaN and infinite states and winds, no
+    wind) give identical controls, records (but the solve times), counters and integrators."""
+    from companion.flight.state import state_and_wind, state_and_wind_floats
+    devnull = open("/dev/null", "w")
+    floats, arrays = (Autopilot.load(cache=cache, log=devnull) for _ in range(2))
+    rng = np.random.default_rng(64)                          # seed recorded here
+    trim = np.array([floats.model.trim[n] for n in floats.model.states])
+    span = np.array([8.0, 6.0, 1.0, 0.6, 30.0, 6.0, 3.0, 1.6, 1.2, math.pi])
+    for k in range(3000):
+        vel, att = rng.uniform(-30, 30, 3), rng.uniform([-1, -0.5, -3], [1, 0.5, 3])
+        gyro, alt = rng.uniform(-1, 1, 3), 1000.0 + rng.uniform(-40, 40)
+        wind = rng.uniform(-15, 15, 3) if k % 4 else None
+        if k % 97 == 0 and wind is not None:
+            wind[rng.integers(3)] = rng.choice([np.nan, np.inf])
+        x_list, w_list = state_and_wind_floats(vel, att, gyro, alt, wind)
+        x_arr, w_arr = state_and_wind(vel, att, gyro, alt, wind)
+        assert x_arr.tolist() == x_list and (w_arr is None) == (w_list is None)
+        assert w_list is None or np.array_equal(w_arr, w_list, equal_nan=True)
+        if k % 2:                                          # away from the measured states
+            x_list = (trim + rng.uniform(-span, span)).tolist()
+            x_arr = np.array(x_list)
+        if k % 211 == 0:
+            x_list[rng.integers(10)] = math.nan
+            x_arr = np.array(x_list)
+        ref = Setpoint(rng.uniform(15, 35), 1000 + rng.uniform(-50, 50), rng.uniform(-5, 5),
+                       rng.uniform(-1.0, 1.0))
+        controls, records = floats.control(x_list, ref, w_list)
+        cmd = arrays.step(x_arr, ref, w_arr)
+        assert controls == cmd.controls.tolist(), k
+        strip = [{k: v for k, v in r.items() if k != "solve_time_s"} for r in records]
+        assert strip == [{k: v for k, v in r.items() if k != "solve_time_s"}
+                         for r in cmd.records()], k
+    assert floats.counters == arrays.counters and floats._xi == arrays._xi
+    assert floats.counters["fallbacks"] > 100        # the twin's answers were compared too
+
+
+def test_listed_walk_is_the_walk_bitwise(autopilot):
+    """``RegionWalk.lists`` (the autopilot's law) answers the region and the z of
+    ``RegionWalk.evaluate``, as floats, bitwise; from good, neighbouring and wrong hints."""
+    rng = np.random.default_rng(65)                          # seed recorded here
+    for ax in (autopilot.lon, autopilot.lat):
+        sol = ax.solution
+        arrays = sol.walk.with_fallback(lambda th: sol.evaluate_region(th, -1, "table"))
+        lo, hi = ax.mpc._theta_box()
+        hits = 0
+        for _ in range(2000):
+            theta = rng.uniform(lo, hi) * rng.choice([0.1, 0.3, 1.2])   # in, near, past
+            hint = int(rng.integers(-1, len(sol.regions)))
+            z_list, r_list = ax.evaluate(theta, hint)
+            z_arr, r_arr = arrays.evaluate(theta, hint)
+            assert r_list == r_arr
+            assert (z_list is None) == (z_arr is None)
+            if z_arr is not None:
+                assert type(z_list) is list and z_list == z_arr.tolist()
+                hits += 1
+        assert hits > 400, hits

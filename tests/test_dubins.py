@@ -278,3 +278,68 @@ def test_replan_keeps_the_jump_counts_and_the_current_item():
     hold_s = plan.legs[-1].s_start + 50.0
     held = replan(plan, mission, plan.path.pose(hold_s), hold_s, (0.0, 10.0))
     assert [lg.kind for lg in held.legs] == ["hold"] and held.legs[0].radius >= 238.0
+
+
+def _closest_exhaustive(path: Path, p, s_hint: float, behind: float, ahead: float) -> float:
+    """Path.closest without its skipping of far arcs: every segment of the window searched."""
+    lo, hi = max(s_hint - behind, 0.0), s_hint + ahead
+    best, best_d = lo, math.inf
+    for seg, start in zip(path.segments, path._starts):
+        a, b = max(lo - start, 0.0), min(hi - start, seg.length)
+        if start > hi or a > b:
+            continue
+        t = seg.closest(p, a, b, s_hint - start)
+        q = seg.point(t)
+        d = math.hypot(q[0] - p[0], q[1] - p[1])
+        if d < best_d - 1e-9:
+            best, best_d = start + t, d
+    return best
+
+
+def test_closest_skips_only_arcs_that_cannot_win():
+    """The progress search skips an arc whose circle is farther than the best point so far; the
+    answer must be bitwise the exhaustive search's, on the planned missions, from points near
+    and far from the path (including exactly on it and on arc centres)."""
+    rng = np.random.default_rng(SEED)
+    checked = 0
+    for name in ("default.waypoints", "loiter.waypoints", "jump_speed.waypoints"):
+        mission = load_mission(MISSIONS / name)
+        for _ in range(4):
+            wind = tuple(rng.uniform(-12, 12, 2))
+            plan = plan_mission(mission, Pose(*rng.uniform(-300, 300, 2), rng.uniform(-3, 3)),
+                                23.0, wind, PlannerConfig())
+            path = plan.path
+            finite = plan.legs[-1].s_start + 500.0
+            for _ in range(150):
+                s_hint = rng.uniform(0, finite)
+                q = path.point(s_hint + rng.uniform(-20, 200))
+                kind = rng.integers(4)
+                if kind == 0:
+                    p = q                                       # on the path
+                elif kind == 1:
+                    arcs = [sg for sg in path.segments if isinstance(sg, Arc)]
+                    p = arcs[rng.integers(len(arcs))].center   # a centre: all of its arc ties
+                else:
+                    p = (q[0] + rng.normal(0, 30 * kind), q[1] + rng.normal(0, 30 * kind))
+                ahead, behind = rng.choice([300.0, 500.0]), rng.choice([0.0, 50.0])
+                got = path.closest(p, s_hint, behind=behind, ahead=ahead)
+                assert got == _closest_exhaustive(path, p, s_hint, behind, ahead), (name, p, s_hint)
+                checked += 1
+    assert checked == 3 * 4 * 150
+
+
+def test_segment_nearest_gives_the_distance_to_its_point():
+    """Arc.nearest / Line.nearest: (closest, the distance to point(closest)), bitwise."""
+    rng = np.random.default_rng(SEED + 1)
+    segs = [Line((10.0, -5.0), 0.7, 250.0), Arc((0.0, 0.0), 80.0, 1, 0.3, 4.0),
+            Arc((5.0, 9.0), 120.0, -1, -2.0, 3 * math.pi)]
+    for seg in segs:
+        for _ in range(300):
+            p = tuple(rng.uniform(-300, 300, 2))
+            lo = rng.uniform(0, seg.length / 2)
+            hi = rng.uniform(lo, seg.length)
+            hint = rng.uniform(lo, hi)
+            t, d = seg.nearest(p, lo, hi, hint)
+            q = seg.point(t)
+            assert t == seg.closest(p, lo, hi, hint) and lo <= t <= hi
+            assert d == math.hypot(q[0] - p[0], q[1] - p[1])

@@ -138,10 +138,10 @@ class Arc:
     direction: int
     start_angle: float
     sweep: float
+    length: float = field(init=False, repr=False, compare=False)   # radius * sweep, m
 
-    @property
-    def length(self) -> float:
-        return self.radius * self.sweep
+    def __post_init__(self):
+        object.__setattr__(self, "length", self.radius * self.sweep)
 
     def _angle(self, t: float) -> float:
         return self.start_angle + self.direction * t / self.radius

@@ -28,7 +28,8 @@ def state_and_wind_floats(vel_ned, attitude, gyro, altitude: float,
                           wind_ned=None) -> tuple[list[float], list[float] | None]:
     """:func:`state_and_wind` as plain-float lists (the control step's call: the autopilot
     works on floats), the rotation computed once."""
-    phi, theta, psi = (float(a) for a in attitude)
+    phi, theta, psi = attitude
+    phi, theta, psi = float(phi), float(theta), float(psi)
     rows = dcm_rows(phi, theta, psi)
     vn, ve, vd = vel_ned
     u, v, w = _to_body(rows, float(vn), float(ve), float(vd))
@@ -36,7 +37,7 @@ def state_and_wind_floats(vel_ned, attitude, gyro, altitude: float,
     state = [u, w, float(q), theta, float(altitude), v, float(p), float(r), phi, psi]
     if wind_ned is None:
         return state, None
-    wn, we, wd = wind_ned
+    wn, we, wd = wind_ned.tolist() if isinstance(wind_ned, np.ndarray) else wind_ned
     return state, _to_body(rows, float(wn), float(we), float(wd))
 
 
