@@ -26,8 +26,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.flight.dubins import G, Path, cross_track_of, wrap_pi
+from companion.flight.dubins import G, TWO_PI, Path, cross_track_of, wrap_pi
 from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan
+
+PI = math.pi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -129,18 +131,18 @@ class LateralGuidance:
         s = path.closest(position, self.s, behind=0.0, ahead=cfg.search_ahead) \
             if self.s is not None else path.closest(position)
         self.s = s
-        target = path.lookahead(s, lookahead)
+        target = path.point(s + lookahead)                 # path.lookahead(s, lookahead)
         dn, de = target[0] - position[0], target[1] - position[1]
         dist = max(math.hypot(dn, de), 1e-3)
         los = math.atan2(de, dn)
-        eta = wrap_pi(los - math.atan2(ground_velocity[1], ground_velocity[0]))
+        eta = (los - math.atan2(ground_velocity[1], ground_velocity[0]) + PI) % TWO_PI - PI  # wrap_pi
         accel = 2.0 * vg * vg * math.sin(eta) / dist
         wca = _wca(los, airspeed, wind)[0]
         bank = math.atan(accel / (cfg.g * max(math.cos(wca), 0.2)))
         bank = max(-cfg.bank_limit, min(cfg.bank_limit, bank))
         n, e, path_heading, curvature = path.point_heading(s)
         return LateralCommand(s=s, cross_track=cross_track_of(position, n, e, path_heading),
-                              course=los, heading=wrap_pi(los + wca), bank=bank,
+                              course=los, heading=(los + wca + PI) % TWO_PI - PI, bank=bank,
                               yaw_rate=cfg.g * math.tan(bank) / max(airspeed, 1.0),
                               lateral_accel=accel, target=target, path_heading=path_heading,
                               wca=wca, path_point=(n, e), path_curvature=curvature)
