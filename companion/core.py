@@ -665,13 +665,13 @@ class Core:
         t = t_us * 1000
         log = self.log
         lat = sp.lateral
-        path_n, path_e = self.nav.guidance.plan.path.point(lat.s)
+        path_n, path_e = lat.path_point
         log.topic("/guidance/setpoint", "mpflight.GuidanceSetpoint", {
             "airspeed_mps": sp.airspeed, "altitude_m": sp.altitude, "climb_rate_mps": sp.climb_rate,
             "course_rad": lat.course, "heading_rad": lat.heading, "roll_rad": lat.bank,
             "cross_track_m": lat.cross_track, "leg": sp.leg.item_index, "leg_kind": sp.leg.kind,
             "s_m": lat.s, "path_ne_m": [path_n, path_e], "path_heading_rad": lat.path_heading,
-            "path_curvature": self.nav.guidance.plan.path.curvature(lat.s)}, t)
+            "path_curvature": lat.path_curvature}, t)
         for rec in records:
             log.topic("/mpc/output", "mpflight.MpcOutput", rec, t)
         if wind_est is not None:
