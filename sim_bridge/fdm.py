@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple, Sequence
@@ -66,6 +67,11 @@ _READ = (
     *_POS,
     "propulsion/engine/propeller-rpm",
 )
+
+
+_call = operator.call
+_new_tuple = tuple.__new__            # a named tuple without its __new__'s argument handling
+_controls_key = struct.Struct("<4d").pack
 
 
 def wrap_pi(angle: float) -> float:
@@ -215,6 +221,7 @@ class AerosondeFDM:
         self._integrator_modes = [self.exec[name] for name in _INTEGRATORS]
         self._steady_wind = np.zeros(3)
         self._controls = np.array([0.0, 0.0, 0.0, 0.0])
+        self._controls_key: bytes | None = None   # the last input applied, packed (set_controls)
         self.exec["propulsion/set-running"] = -1
 
     @staticmethod
@@ -226,11 +233,23 @@ class AerosondeFDM:
 
     # ------------------------------------------------------------------ inputs
     def set_controls(self, controls: Sequence[float]) -> None:
-        """Normalised [aileron, elevator, rudder, throttle] (contract sense), clipped."""
+        """Normalised [aileron, elevator, rudder, throttle] (contract sense), clipped.
+
+        Inputs bit for bit equal to the last ones applied are not written again (a held
+        command repeats 5 frames of 6): the command properties are inputs of the flight
+        control channels only, written by nothing but this method, so JSBSim sees the same
+        values either way."""
+        try:
+            key = _controls_key(*controls)
+        except (struct.error, TypeError):
+            key = None                       # not 4 numbers: _clip4 says what is wrong
+        if key is not None and key == self._controls_key:
+            return
         c = _clip4(controls)
         self._controls = c
         for node, value in zip(self._cmd_nodes, c):
             node.set_double_value(value)
+        self._controls_key = key
 
     def set_steady_wind_ned(self, wind_ned: Sequence[float]) -> None:
         """Steady wind, NED, the velocity the air moves with (blowing towards), m/s."""
@@ -252,16 +271,16 @@ class AerosondeFDM:
 
     def state(self) -> FDMState:
         """The truth after the last frame, SI and radians (see ``FDMState``)."""
-        v = [get() for get in self._read]
-        phi, theta, psi = v[7], v[8], wrap_pi(v[9])
-        fm = FT / v[16]
+        (t, lat, lon, h, vn, ve, vd, phi, theta, psi, p, q, r, fx, fy, fz, mass, vt, alpha, beta,
+         wn, we, wd, pres, temp, rho, ail, elev, rud, thr, rpm) = map(_call, self._read)
+        psi = wrap_pi(psi)
+        fm = FT / mass
         d = 1.0 / DEFLECTION_MAX_RAD
-        return FDMState(
-            v[0], v[1], v[2], v[3] * FT, v[4] * FT, v[5] * FT, v[6] * FT,
-            phi, theta, psi, *_quat(phi, theta, psi), v[10], v[11], v[12],
-            v[13] * fm, v[14] * fm, v[15] * fm, v[17] * FT, v[18], v[19],
-            v[20] * FT, v[21] * FT, v[22] * FT, v[23] * PSF, v[24] * KELVIN_PER_RANKINE,
-            v[25] * SLUG_FT3, v[26] * d, v[27] * d, v[28] * d, v[29], v[30])
+        return _new_tuple(FDMState, (
+            t, lat, lon, h * FT, vn * FT, ve * FT, vd * FT, phi, theta, psi, *_quat(phi, theta, psi),
+            p, q, r, fx * fm, fy * fm, fz * fm, vt * FT, alpha, beta, wn * FT, we * FT, wd * FT,
+            pres * PSF, temp * KELVIN_PER_RANKINE, rho * SLUG_FT3, ail * d, elev * d, rud * d, thr,
+            rpm))
 
     # ------------------------------------------------------------------ state setting
     def initialise(self, lat_deg: float, lon_deg: float, alt_m: float, airspeed: float,

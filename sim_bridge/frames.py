@@ -59,21 +59,28 @@ class Schedule:
     """Which frames a message of ``rate_hz`` is due in, at physics rate ``fs`` (0 Hz: never).
 
     Due at frame 0 and whenever ``floor(k r / fs)`` increases, i.e. at ``k = ceil(m fs / r)``,
-    m = 0, 1, 2, ...; remembers the last due frame in ``last_k`` and the next in ``next_k``.
+    m = 0, 1, 2, ...; remembers the last due frame in ``last_k``, the next in ``next_k``, whether
+    the last frame asked was due in ``now`` and, when it was, the frames since the one before in
+    ``since_k`` (0 at frame 0).
     """
 
     def __init__(self, rate_hz: float, fs: float) -> None:
         self.ratio = rate_hz / fs
         self.last_k = 0
+        self.since_k = 0
+        self.now = False
         self._m = 0
         self.next_k: float = 0 if self.ratio > 0.0 else math.inf
 
     def due(self, k: int) -> bool:
         if k < self.next_k:
+            self.now = False
             return False
+        self.since_k = k - self.last_k
         self.last_k = k
         self._m = math.floor(k * self.ratio + 1e-9) + 1
         self.next_k = math.ceil(self._m / self.ratio - 1e-9)
+        self.now = True
         return True
 
 
@@ -88,6 +95,14 @@ def _i16(x: float) -> int:
     return -32768 if v < -32768 else 32767 if v > 32767 else v
 
 
+def _i16s(x: float, y: float, z: float) -> tuple[int, int, int]:
+    """:func:`_i16` of three Python floats (``round`` of a float is already an int)."""
+    x, y, z = round(x), round(y), round(z)
+    return (-32768 if x < -32768 else 32767 if x > 32767 else x,
+            -32768 if y < -32768 else 32767 if y > 32767 else y,
+            -32768 if z < -32768 else 32767 if z > 32767 else z)
+
+
 def _u16(x: float) -> int:
     """``x`` rounded and saturated to uint16."""
     v = int(round(x))
@@ -99,7 +114,8 @@ class FrameEncoder:
 
     Most frames (7 of 12 at the default rates) carry only HIL_SENSOR with new IMU fields; the
     schedules of everything else are looked at only from the first frame any of them is due
-    (``_next_due``), which is what makes a frame cheap."""
+    (``_next_due``), which is what makes a frame cheap. Messages and sensors of one rate share
+    one :class:`Schedule` (their due frames are the same), so a frame asks each rate once."""
 
     def __init__(self, scenario: Scenario, link: MavlinkLink) -> None:
         fs = scenario.physics_rate_hz
@@ -108,23 +124,25 @@ class FrameEncoder:
         self.link = link
         self.start_alt_m = scenario.start.alt_m
         self.suite = SensorSuite(s, scenario.seed, fs)
-        self.sched = {name: Schedule(rate, fs) for name, rate in (
+        by_rate: dict[float, Schedule] = {}
+        self.sched = {name: by_rate.setdefault(rate, Schedule(rate, fs)) for name, rate in (
             ("mag", s.mag.rate_hz), ("baro", s.baro.rate_hz), ("pitot", s.airspeed.rate_hz),
             ("gnss", s.gnss.rate_hz), ("attitude", s.attitude.rate_hz),
             ("heartbeat", r.heartbeat_hz), ("global_position_int", r.global_position_int_hz),
             ("vfr_hud", r.vfr_hud_hz), ("sys_status", r.sys_status_hz),
             ("hil_state_quaternion", r.hil_state_quaternion_hz), ("wind_cov", r.wind_cov_hz))}
+        self._clocks = list(by_rate.values())
         self._next_due: float = 0
+        self._hil_sensor = link.queuer(_HIL_SENSOR)
+        self._attitude = link.queuer(_ATTITUDE)
+        self._hil_state_quaternion = link.queuer(_HIL_STATE_QUATERNION, truth=True)
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pressure_pa, self.baro_alt_m, self.diff_pa = 0.0, 0.0, 0.0
         self.fix: GnssFix | None = None
+        self._fix_vel: list[float] = [0.0, 0.0, 0.0]    # self.fix.vel_ned as Python floats
         self.ahrs: tuple[float, float, float] = (0.0, 0.0, 0.0)
         #: returns the counters SYS_STATUS reports (set by the bridge loop)
         self.status_counters: Callable[[], dict[str, int]] = dict
-
-    def _dt_since(self, name: str, k: int) -> float:
-        """Seconds since ``name`` was last due (call before :meth:`Schedule.due` updates it)."""
-        return (k - self.sched[name].last_k) / self.fs
 
     def send_frame(self, k: int, state: FDMState) -> bytes:
         """Send frame ``k``'s messages for FDM ``state``; returns the HIL_SENSOR bytes (re-sendable)."""
@@ -132,100 +150,103 @@ class FrameEncoder:
         s = state
         suite = self.suite
         gyro, accel = suite.imu.measure((s.p, s.q, s.r), (s.ax, s.ay, s.az))
-        gx, gy, gz = gyro
         suite.gnss.push(s.lat_rad, s.lon_rad, s.alt_m, (s.vn, s.ve, s.vd))
         flags = IMU_FLAGS
         if k >= self._next_due:
-            flags |= self._sample_slow_sensors(k, s)
-            self._send_slow(k, t_us, s, gyro)
-            self._next_due = min(sc.next_k for sc in self.sched.values())
+            for clock in self._clocks:
+                clock.due(k)
+            flags |= self._sample_slow_sensors(s)
+            self._send_slow(t_us, s, gyro)
+            self._next_due = min(clock.next_k for clock in self._clocks)
         # HIL_SENSOR last: it closes the frame, so a peer answering it has seen the whole frame
         mag = self.mag
-        sensor = self.link.queue_values(
-            _HIL_SENSOR, t_us, accel[0], accel[1], accel[2], gx, gy, gz, mag[0], mag[1], mag[2],
+        sensor = self._hil_sensor(
+            t_us, accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
             self.pressure_pa / 100.0, self.diff_pa / 100.0, self.baro_alt_m,
             s.temperature_k - 273.15, flags, 0)
         self.link.flush()
         return sensor
 
-    def _sample_slow_sensors(self, k: int, s: FDMState) -> int:
-        """Sample the magnetometer, barometer and pitot where due; their ``fields_updated`` bits."""
+    def _sample_slow_sensors(self, s: FDMState) -> int:
+        """Sample the magnetometer, barometer and pitot where due (their schedules asked this
+        frame); their ``fields_updated`` bits."""
         suite, sched = self.suite, self.sched
         flags = 0
-        if sched["mag"].due(k):
+        if sched["mag"].now:
             self.mag = suite.mag.measure((s.qw, s.qx, s.qy, s.qz))
             flags |= MAG_FLAGS
-        dt = self._dt_since("baro", k)
-        if sched["baro"].due(k):
-            self.pressure_pa, self.baro_alt_m = suite.baro.measure(s.alt_m, dt)
+        baro = sched["baro"]
+        if baro.now:
+            self.pressure_pa, self.baro_alt_m = suite.baro.measure(s.alt_m, baro.since_k / self.fs)
             flags |= BARO_FLAGS
-        if sched["pitot"].due(k):
+        if sched["pitot"].now:
             self.diff_pa = suite.pitot.measure(s.density, s.airspeed)
             flags |= DIFF_FLAGS
         return flags
 
-    def _send_slow(self, k: int, t_us: int, s: FDMState, gyro: tuple[float, float, float]) -> None:
-        """Queue the messages below the physics rate that are due in frame ``k`` (GNSS fix and
+    def _send_slow(self, t_us: int, s: FDMState, gyro: tuple[float, float, float]) -> None:
+        """Queue the messages below the physics rate that are due in this frame (GNSS fix and
         ATTITUDE first: telemetry reports them)."""
-        dt = self._dt_since("gnss", k)
-        if self.sched["gnss"].due(k):
-            self.fix = self.suite.gnss.measure(dt)
+        sched = self.sched
+        gnss, attitude = sched["gnss"], sched["attitude"]
+        if gnss.now:
+            self.fix = self.suite.gnss.measure(gnss.since_k / self.fs)
+            self._fix_vel = self.fix.vel_ned.tolist()   # Python floats: numpy scalars cost more
             self._send_gps(t_us)
-        dt = self._dt_since("attitude", k)
-        if self.sched["attitude"].due(k):
-            a = self.ahrs = self.suite.ahrs.measure((s.phi, s.theta, s.psi), dt)
-            self.link.queue_values(_ATTITUDE, t_us // 1000, a[0], a[1], a[2], *gyro)
-        self._send_telemetry(k, t_us, s)
-        self._send_truth(k, t_us, s)
+        if attitude.now:
+            a = self.ahrs = self.suite.ahrs.measure((s.phi, s.theta, s.psi),
+                                                    attitude.since_k / self.fs)
+            self._attitude(t_us // 1000, a[0], a[1], a[2], *gyro)
+        self._send_telemetry(t_us, s)
+        self._send_truth(t_us, s)
 
     def _send_gps(self, t_us: int) -> None:
         f = self.fix
-        vn, ve, vd = f.vel_ned
+        vn, ve, vd = self._fix_vel
         self.link.queue(mavlink2.MAVLink_hil_gps_message(
             t_us, 3, int(round(math.degrees(f.lat_rad) * 1e7)),
             int(round(math.degrees(f.lon_rad) * 1e7)), int(round(f.alt_m * 1000.0)), 100, 100,
-            _u16(math.hypot(vn, ve) * 100.0), _i16(vn * 100.0), _i16(ve * 100.0),
-            _i16(vd * 100.0), _cdeg(math.atan2(ve, vn)), 12))
+            _u16(math.hypot(vn, ve) * 100.0), *_i16s(vn * 100.0, ve * 100.0, vd * 100.0),
+            _cdeg(math.atan2(ve, vn)), 12))
 
-    def _send_telemetry(self, k: int, t_us: int, state: FDMState) -> None:
-        sched, f, a = self.sched, self.fix, self.ahrs
-        if sched["global_position_int"].due(k):
+    def _send_telemetry(self, t_us: int, state: FDMState) -> None:
+        sched, f, a, (vn, ve, vd) = self.sched, self.fix, self.ahrs, self._fix_vel
+        if sched["global_position_int"].now:
             self.link.queue(mavlink2.MAVLink_global_position_int_message(
                 t_us // 1000, int(round(math.degrees(f.lat_rad) * 1e7)),
                 int(round(math.degrees(f.lon_rad) * 1e7)), int(round(self.baro_alt_m * 1000.0)),
                 int(round((self.baro_alt_m - self.start_alt_m) * 1000.0)),
-                _i16(f.vel_ned[0] * 100.0), _i16(f.vel_ned[1] * 100.0),
-                _i16(f.vel_ned[2] * 100.0), _cdeg(a[2])))
-        if sched["vfr_hud"].due(k):
+                *_i16s(vn * 100.0, ve * 100.0, vd * 100.0), _cdeg(a[2])))
+        if sched["vfr_hud"].now:
             rho = isa_density(self.baro_alt_m)
             airspeed = math.sqrt(2.0 * max(self.diff_pa, 0.0) / rho)
             self.link.queue(mavlink2.MAVLink_vfr_hud_message(
-                airspeed, math.hypot(f.vel_ned[0], f.vel_ned[1]), _cdeg(a[2]) // 100,
-                _u16(state.throttle * 100.0), self.baro_alt_m, -f.vel_ned[2]))
-        if sched["sys_status"].due(k):
+                airspeed, math.hypot(vn, ve), _cdeg(a[2]) // 100,
+                _u16(state.throttle * 100.0), self.baro_alt_m, -vd))
+        if sched["sys_status"].now:
             c = self.status_counters()
             self.link.queue(mavlink2.MAVLink_sys_status_message(
                 _SENSORS_PRESENT, _SENSORS_PRESENT, _SENSORS_PRESENT, 0, 65535, -1, -1, 0,
                 _u16(c.get("malformed", 0)), _u16(c.get("unknown", 0)),
                 _u16(c.get("lockstep_timeouts", 0)), _u16(c.get("resent_frames", 0)),
                 _u16(c.get("failsafe_engagements", 0))))
-        if sched["heartbeat"].due(k):
+        if sched["heartbeat"].now:
             self.link.queue(mavlink2.MAVLink_heartbeat_message(
                 mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
                 mavlink2.MAV_STATE_ACTIVE, 3))
 
-    def _send_truth(self, k: int, t_us: int, s: FDMState) -> None:
+    def _send_truth(self, t_us: int, s: FDMState) -> None:
         sched = self.sched
-        if sched["hil_state_quaternion"].due(k):
+        if sched["hil_state_quaternion"].now:
             g = 1000.0 / 9.80665                                   # m/s^2 -> mG
             eas = s.airspeed * math.sqrt(s.density / 1.225)
-            self.link.queue_values(
-                _HIL_STATE_QUATERNION, t_us, s.qw, s.qx, s.qy, s.qz, s.p, s.q, s.r,
-                int(round(math.degrees(s.lat_rad) * 1e7)),
-                int(round(math.degrees(s.lon_rad) * 1e7)), int(round(s.alt_m * 1000.0)),
-                _i16(s.vn * 100.0), _i16(s.ve * 100.0), _i16(s.vd * 100.0), _u16(eas * 100.0),
-                _u16(s.airspeed * 100.0), _i16(s.ax * g), _i16(s.ay * g), _i16(s.az * g),
-                truth=True)
-        if sched["wind_cov"].due(k):
+            self._hil_state_quaternion(
+                t_us, s.qw, s.qx, s.qy, s.qz, s.p, s.q, s.r,
+                round(math.degrees(s.lat_rad) * 1e7), round(math.degrees(s.lon_rad) * 1e7),
+                round(s.alt_m * 1000.0),
+                *_i16s(s.vn * 100.0, s.ve * 100.0, s.vd * 100.0),
+                _u16(eas * 100.0), _u16(s.airspeed * 100.0),
+                *_i16s(s.ax * g, s.ay * g, s.az * g))
+        if sched["wind_cov"].now:
             self.link.queue(mavlink2.MAVLink_wind_cov_message(
                 t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0), truth=True)

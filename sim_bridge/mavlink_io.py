@@ -168,9 +168,20 @@ class MavlinkLink:
     def queue_values(self, cls: type, *values, truth: bool = False) -> bytes:
         """:meth:`queue` for a ``cls`` message given by its payload values in wire order
         (:func:`encode_values`)."""
-        data = encode_values(cls, self.truth if truth else self.sensors, *values)
-        self._queued.append(data)
-        return data
+        return self.queuer(cls, truth)(*values)
+
+    def queuer(self, cls: type, truth: bool = False) -> Callable[..., bytes]:
+        """:meth:`queue_values` for ``cls`` from the sensors (or truth) component with the
+        look-ups done once: a function of the payload values that frames them, queues the frame
+        and returns its bytes (the frame loop's per-message call)."""
+        frame, pack = codec(cls.id).frame, cls.unpacker.pack
+        mav, queued = (self.truth if truth else self.sensors), self._queued
+
+        def queue(*values) -> bytes:
+            data = frame(mav, pack(*values))
+            queued.append(data)
+            return data
+        return queue
 
     def flush(self) -> None:
         """Send everything queued as one datagram (one frame's messages travel together)."""
@@ -198,13 +209,10 @@ class MavlinkLink:
         of the wait spins (:func:`contract.wait.wait_readable`: lockstep)."""
         if timeout_s > 0.0 and not wait_readable(self._poll, timeout_s, spin_s):
             return []
-        got = self._recv()
-        if got is None:
+        data = self._recv()
+        if data is None:
             return []
-        data, peer = got
         self.counters.rx_datagrams += 1
-        if self.target is None:
-            self.target = peer
         command = decode_actuator_controls(data)
         if command is not None:
             self.counters.rx_messages += 1
@@ -212,10 +220,15 @@ class MavlinkLink:
         msgs = decode_plain_v2(self._decoder, data)
         return self._parse(data) if msgs is None else self._keep_valid(msgs)
 
-    def _recv(self) -> tuple[bytes, tuple[str, int]] | None:
-        """One queued datagram and its sender, or None (nothing queued, or an ICMP error)."""
+    def _recv(self) -> bytes | None:
+        """One queued datagram, or None (nothing queued, or an ICMP error). Until the link has a
+        target its first sender becomes it; after that the sender is not asked for (``recv``:
+        turning the address into a string cost more than the rest of the call)."""
         try:
-            return self.sock.recvfrom(65535)
+            if self.target is not None:
+                return self.sock.recv(65535)
+            data, self.target = self.sock.recvfrom(65535)
+            return data
         except BlockingIOError:
             return None
         except OSError:  # ICMP errors surface here on Linux: not a message, not fatal
