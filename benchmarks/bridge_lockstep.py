@@ -25,7 +25,9 @@ reported.
 Ceiling (second table): 100x real time at 120 Hz leaves 83.3 us a frame for everything, and in
 lockstep the two processes run one after the other, so the bridge's frame work, the client's work
 and one UDP round trip between two processes must fit in it together. Each part is timed alone in
-this process (CPU time per frame); the round trip is a bare ping-pong with a child process using
+this process (CPU time per frame), and the bridge's whole lockstep loop once with every
+answer already waiting (:func:`answered_loop`: the parts plus the loop, its syscalls and the
+cache misses between them); the round trip is a bare ping-pong with a child process using
 datagrams of the lockstep's sizes, spinning and sleeping. What the measured lockstep costs beyond
 the sum of the parts is the price of switching processes every frame (caches refilled).
 """
@@ -161,6 +163,50 @@ def parts(frames: int) -> tuple[dict[str, float], int, int]:
     return t, *sizes
 
 
+def answered_loop(frames: int) -> float:
+    """CPU us a frame of the bridge's own lockstep loop (``Bridge.run``: state read, sensors,
+    encoding, ``sendto``, the wait's poll, ``recv`` and decode of the answer, controls, wind,
+    step) with every answer already waiting: a second socket of this process sends each frame's
+    answer (pre-encoded, the command changing every 6th frame as the companion's does) when the
+    frame is flushed, and that send's CPU is left out. The bridge's critical path in lockstep."""
+    import numpy as np
+
+    from sim_bridge.bridge import Bridge, start_vehicle
+    from sim_bridge.frames import frame_time_us
+    from sim_bridge.lockstep_client import LockstepClient
+    from sim_bridge.mavlink_io import MavlinkLink
+    from sim_bridge.scenario import Scenario
+
+    sc = Scenario()
+    fdm, tp = start_vehicle(sc)
+    client = LockstepClient(tp.controls)
+    rng = np.random.default_rng(6)
+    answers = []
+    for k in range(frames):
+        if k % 6 == 0:
+            client.controls[:4] = (tp.controls + 0.02 * rng.standard_normal(4)).tolist()
+        answers.append(client.answer_bytes(frame_time_us(k, RATE)))
+    sending = [0.0]
+
+    class Answered(MavlinkLink):
+        k = 0
+
+        def flush(self) -> None:
+            super().flush()
+            c0 = time.process_time()
+            if self.k < frames:
+                client.sock.sendto(answers[self.k], bridge_address)
+            self.k += 1
+            sending[0] += time.process_time() - c0
+
+    link = Answered(("127.0.0.1", 0), ("127.0.0.1", client.port))
+    bridge_address = link.address
+    r = Bridge(sc, fdm, link, tp.controls, tp.theta, "lockstep").run(frames / RATE)
+    link.close()
+    client.close()
+    return (r.cpu_s - sending[0]) / r.frames * 1e6
+
+
 def _echo(port: int, spin_s: float) -> None:
     """Child of :func:`round_trip`: answer each datagram with one of the size it names, waiting
     as the lockstep peers do (``contract.wait``, spinning ``spin_s``)."""
@@ -233,6 +279,7 @@ def main() -> int:
         ls.append(lockstep(a.duration, controls, a.spin))
         asleep.append(lockstep(a.duration, controls, 0.0))
         part.append(parts(min(frames, 2400)))
+        part[-1][0]["bridge loop, lockstep, answers waiting (CPU)"] = answered_loop(frames)
         sizes = part[-1][1], part[-1][2]
         trips.append(round_trip(min(frames, 5000), *sizes, a.spin))
         trips_asleep.append(round_trip(min(frames, 5000), *sizes, 0.0))
@@ -263,7 +310,7 @@ def print_ceiling(part, trips, trips_asleep, wall_us: float, wall_asleep_us: flo
     names = list(part[0][0])
     best = {n: min(p[0][n] for p in part) for n in names}
     trip, trip_asleep = min(t[0] for t in trips), min(t[0] for t in trips_asleep)
-    bridge = sum(v for n, v in best.items() if not n.startswith("client"))
+    bridge = sum(v for n, v in best.items() if not n.startswith(("client", "bridge loop")))
     client = sum(v for n, v in best.items() if n.startswith("client"))
     print(f"\nceiling: 100x real time at {RATE:g} Hz = {BUDGET_100X_US:.1f} us a frame for bridge, "
           f"client and the exchange together (lockstep is serial); datagrams {part[0][1]} B "

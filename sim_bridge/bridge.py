@@ -155,20 +155,23 @@ class Bridge:
         # the seed and the scenario's digest go into the flight log with frame 0
         self._queue_statustext(mavlink2.MAV_SEVERITY_INFO,
                                f"seed {self.sc.seed} scenario {self.sc.digest()}")
+        read, send = self.fdm.state, self.encoder.send_frame
+        set_controls, step, counters = self.fdm.set_controls, self.fdm.step, self.counters
+        gusts = self.sc.wind.gusts
         while k < n and not self.stop_requested:
-            state = start if k == 0 else self.fdm.state()
-            sensor_bytes = self.encoder.send_frame(k, state)
+            state = start if k == 0 else read()
+            sensor_bytes = send(k, state)
             answered = False
             if k == 0 and self.mode == "lockstep":
                 self._connect(sensor_bytes)
                 answered = True
                 wall0, cpu0 = time.perf_counter(), time.process_time()
-            controls = self._controls_for(k, state, sensor_bytes, wall0, answered)
-            self.fdm.set_controls(controls)
-            self._apply_wind(k / self.fs)
-            self.fdm.step()
+            set_controls(self._controls_for(k, state, sensor_bytes, wall0, answered))
+            if gusts:
+                self._apply_wind(k / self.fs)
+            step()
             k += 1
-            self.counters.frames = k
+            counters.frames = k
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         self.counters.failsafe_engagements = self.failsafe.engagements
         return RunResult(k, k / self.fs, wall, start, self.fdm.state(), self.all_counters(), cpu)
@@ -198,12 +201,11 @@ class Bridge:
             severity, f"bridge: {text}"[:50].encode()))
 
     def _apply_wind(self, t_s: float) -> None:
-        gusts = self.sc.wind.gusts
-        if gusts:
-            w = self._steady_wind.copy()
-            for g in gusts:
-                w += g.velocity(t_s)
-            self.fdm.set_steady_wind_ned(w)
+        """Steady wind plus the scenario's gusts at ``t_s`` (called only when it has gusts)."""
+        w = self._steady_wind.copy()
+        for g in self.sc.wind.gusts:
+            w += g.velocity(t_s)
+        self.fdm.set_steady_wind_ned(w)
 
     # ------------------------------------------------------------------ controls per mode
     def _controls_for(self, k: int, state: Any, sensor_bytes: bytes, wall0: float,
@@ -249,7 +251,7 @@ class Bridge:
     def _lockstep_answer(self, k: int, sensor_bytes: bytes) -> bool:
         """Wait for frame k's answer, re-sending its HIL_SENSOR on each timeout."""
         ls = self.sc.lockstep
-        t_us = frame_time_us(k, self.fs)
+        t_us = self.encoder.t_us            # frame k's, sent just now
         for attempt in range(ls.resends + 1):
             if self._wait_for(t_us, time.perf_counter() + ls.timeout_s, spin_s=ls.spin_s):
                 return True

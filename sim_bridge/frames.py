@@ -133,9 +133,14 @@ class FrameEncoder:
             ("hil_state_quaternion", r.hil_state_quaternion_hz), ("wind_cov", r.wind_cov_hz))}
         self._clocks = list(by_rate.values())
         self._next_due: float = 0
+        self.t_us = 0        #: time_usec of the last frame sent
         self._hil_sensor = link.queuer(_HIL_SENSOR)
         self._attitude = link.queuer(_ATTITUDE)
         self._hil_state_quaternion = link.queuer(_HIL_STATE_QUATERNION, truth=True)
+        self._hil_gps = link.queuer(mavlink2.MAVLink_hil_gps_message)
+        self._global_position_int = link.queuer(mavlink2.MAVLink_global_position_int_message)
+        self._vfr_hud = link.queuer(mavlink2.MAVLink_vfr_hud_message)
+        self._wind_cov = link.queuer(mavlink2.MAVLink_wind_cov_message, truth=True)
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pressure_pa, self.baro_alt_m, self.diff_pa = 0.0, 0.0, 0.0
         self.fix: GnssFix | None = None
@@ -146,22 +151,22 @@ class FrameEncoder:
 
     def send_frame(self, k: int, state: FDMState) -> bytes:
         """Send frame ``k``'s messages for FDM ``state``; returns the HIL_SENSOR bytes (re-sendable)."""
-        t_us = frame_time_us(k, self.fs)
+        t_us = self.t_us = frame_time_us(k, self.fs)
         s = state
         suite = self.suite
-        gyro, accel = suite.imu.measure((s.p, s.q, s.r), (s.ax, s.ay, s.az))
+        gx, gy, gz, ax, ay, az = suite.imu.sample(s.p, s.q, s.r, s.ax, s.ay, s.az)
         suite.gnss.push(s.lat_rad, s.lon_rad, s.alt_m, (s.vn, s.ve, s.vd))
         flags = IMU_FLAGS
         if k >= self._next_due:
             for clock in self._clocks:
                 clock.due(k)
             flags |= self._sample_slow_sensors(s)
-            self._send_slow(t_us, s, gyro)
-            self._next_due = min(clock.next_k for clock in self._clocks)
+            self._send_slow(t_us, s, (gx, gy, gz))
+            self._next_due = min([clock.next_k for clock in self._clocks])
         # HIL_SENSOR last: it closes the frame, so a peer answering it has seen the whole frame
         mag = self.mag
         sensor = self._hil_sensor(
-            t_us, accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+            t_us, ax, ay, az, gx, gy, gz, mag[0], mag[1], mag[2],
             self.pressure_pa / 100.0, self.diff_pa / 100.0, self.baro_alt_m,
             s.temperature_k - 273.15, flags, 0)
         self.link.flush()
@@ -203,26 +208,26 @@ class FrameEncoder:
     def _send_gps(self, t_us: int) -> None:
         f = self.fix
         vn, ve, vd = self._fix_vel
-        self.link.queue(mavlink2.MAVLink_hil_gps_message(
-            t_us, 3, int(round(math.degrees(f.lat_rad) * 1e7)),
+        self._hil_gps(   # wire order: ..., cog, fix_type 3 (3D), 12 satellites, id 0, yaw 0
+            t_us, int(round(math.degrees(f.lat_rad) * 1e7)),
             int(round(math.degrees(f.lon_rad) * 1e7)), int(round(f.alt_m * 1000.0)), 100, 100,
             _u16(math.hypot(vn, ve) * 100.0), *_i16s(vn * 100.0, ve * 100.0, vd * 100.0),
-            _cdeg(math.atan2(ve, vn)), 12))
+            _cdeg(math.atan2(ve, vn)), 3, 12, 0, 0)
 
     def _send_telemetry(self, t_us: int, state: FDMState) -> None:
         sched, f, a, (vn, ve, vd) = self.sched, self.fix, self.ahrs, self._fix_vel
         if sched["global_position_int"].now:
-            self.link.queue(mavlink2.MAVLink_global_position_int_message(
+            self._global_position_int(
                 t_us // 1000, int(round(math.degrees(f.lat_rad) * 1e7)),
                 int(round(math.degrees(f.lon_rad) * 1e7)), int(round(self.baro_alt_m * 1000.0)),
                 int(round((self.baro_alt_m - self.start_alt_m) * 1000.0)),
-                *_i16s(vn * 100.0, ve * 100.0, vd * 100.0), _cdeg(a[2])))
+                *_i16s(vn * 100.0, ve * 100.0, vd * 100.0), _cdeg(a[2]))
         if sched["vfr_hud"].now:
             rho = isa_density(self.baro_alt_m)
             airspeed = math.sqrt(2.0 * max(self.diff_pa, 0.0) / rho)
-            self.link.queue(mavlink2.MAVLink_vfr_hud_message(
-                airspeed, math.hypot(vn, ve), _cdeg(a[2]) // 100,
-                _u16(state.throttle * 100.0), self.baro_alt_m, -vd))
+            self._vfr_hud(   # wire order: the floats, then heading and throttle
+                airspeed, math.hypot(vn, ve), self.baro_alt_m, -vd, _cdeg(a[2]) // 100,
+                _u16(state.throttle * 100.0))
         if sched["sys_status"].now:
             c = self.status_counters()
             self.link.queue(mavlink2.MAVLink_sys_status_message(
@@ -248,5 +253,4 @@ class FrameEncoder:
                 _u16(eas * 100.0), _u16(s.airspeed * 100.0),
                 *_i16s(s.ax * g, s.ay * g, s.az * g))
         if sched["wind_cov"].now:
-            self.link.queue(mavlink2.MAVLink_wind_cov_message(
-                t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0), truth=True)
+            self._wind_cov(t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0)

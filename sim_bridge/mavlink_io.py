@@ -89,6 +89,7 @@ def encode_values(cls: type, mav: mavlink2.MAVLink, *values) -> bytes:
 _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
 _ACTUATORS_ID = bytes((_ACTUATORS.id & 0xFF, (_ACTUATORS.id >> 8) & 0xFF, _ACTUATORS.id >> 16))
 _ACTUATORS_CODEC = codec(_ACTUATORS.id)
+_new_tuple = tuple.__new__     # a named tuple without its __new__'s argument handling
 
 
 class ActuatorControls(NamedTuple):
@@ -114,7 +115,7 @@ def decode_actuator_controls(data: bytes) -> ActuatorControls | None:
             or data[1] + 12 != len(data) or data[7:10] != _ACTUATORS_ID):
         return None
     v = _ACTUATORS_CODEC.unpack(data)
-    return None if v is None else ActuatorControls(v[0], list(v[2:18]), v[18], v[1])
+    return None if v is None else _new_tuple(ActuatorControls, (v[0], list(v[2:18]), v[18], v[1]))
 
 
 @dataclass
@@ -210,8 +211,11 @@ class MavlinkLink:
         if timeout_s > 0.0 and not wait_readable(self._poll, timeout_s, spin_s):
             return []
         data = self._recv()
-        if data is None:
-            return []
+        return [] if data is None else self.decode(data)
+
+    def decode(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """The valid, known messages of one received datagram, counted as :meth:`receive`
+        counts them (a lockstep answer as an :class:`ActuatorControls`)."""
         self.counters.rx_datagrams += 1
         command = decode_actuator_controls(data)
         if command is not None:

@@ -119,9 +119,8 @@ class GaussMarkov:
 
 
 class _WhiteWithBias:
-    """3-axis sensor: truth + turn-on bias (uniform in +/- b, drawn once) + white noise.
-
-    Bias plus noise is computed ``_BLOCK`` samples at a time (it runs every frame)."""
+    """3-axis sensor error: turn-on bias (uniform in +/- b, drawn once) + white noise, made
+    ``_BLOCK`` samples at a time (:meth:`block`)."""
 
     _BLOCK = 1024
 
@@ -129,23 +128,17 @@ class _WhiteWithBias:
         self._rng = rng
         self.bias = rng.uniform(-bias_max, bias_max, 3)
         self.sigma = density * math.sqrt(rate_hz)
-        self._rows: list[list[float]] = []
 
-    def measure(self, truth) -> tuple[float, float, float]:
-        """truth (3 floats) + bias + noise."""
-        if not self._rows:
-            block = self.bias + self.sigma * self._rng.standard_normal((self._BLOCK, 3))
-            self._rows = block.tolist()
-            self._rows.reverse()
-        e = self._rows.pop()
-        x, y, z = truth
-        return (x + e[0], y + e[1], z + e[2])
+    def block(self) -> np.ndarray:
+        """(``_BLOCK``, 3) errors, bias + noise, of the next ``_BLOCK`` samples."""
+        return self.bias + self.sigma * self._rng.standard_normal((self._BLOCK, 3))
 
 
 class Imu:
     """Gyro (rad/s) and accelerometer (specific force, m/s^2), both sampled every physics frame.
 
-    Gyro and accelerometer have separate generators (``"gyro"``, ``"accel"``).
+    Gyro and accelerometer have separate generators (``"gyro"``, ``"accel"``); both draw a
+    block of errors at the same samples, kept as one flat list of floats (six a sample).
     """
 
     def __init__(self, cfg: Sensors, seed: int, rate_hz: float) -> None:
@@ -153,11 +146,26 @@ class Imu:
                                    cfg.gyro.turn_on_bias, rate_hz)
         self.accel = _WhiteWithBias(sensor_rng(seed, "accel"), cfg.accel.noise_density,
                                     cfg.accel.turn_on_bias, rate_hz)
+        self._errors: list[float] = []     # per sample: gyro x y z, accel x y z
+        self._i = 0
 
     def measure(self, omega_body, accel_body) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(gyro, accel) measurements (3 floats each) from the true body rates and specific
-        force (3 floats each; arrays work, Python floats are faster)."""
-        return self.gyro.measure(omega_body), self.accel.measure(accel_body)
+        force (3 numbers each; arrays work): :meth:`sample`."""
+        m = self.sample(*omega_body, *accel_body)
+        return m[:3], m[3:]
+
+    def sample(self, p: float, q: float, r: float, ax: float, ay: float, az: float
+               ) -> tuple[float, float, float, float, float, float]:
+        """Gyro x, y, z (rad/s) and accelerometer x, y, z (m/s^2) readings: truth + bias +
+        noise, from the true body rates and specific force (Python floats: the frame loop's
+        call)."""
+        i, e = self._i, self._errors
+        if i == len(e):
+            e = self._errors = np.hstack((self.gyro.block(), self.accel.block())).ravel().tolist()
+            i = 0
+        self._i = i + 6
+        return (p + e[i], q + e[i + 1], r + e[i + 2], ax + e[i + 3], ay + e[i + 4], az + e[i + 5])
 
 
 class Magnetometer:

@@ -50,7 +50,7 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
     from companion.link.endpoint import Parser
 
     tick = timer or (lambda name, s: None)
-    to_core, from_core = Parser(), Parser()
+    to_core = Parser()
     sent: list[tuple[str, bytes]] = []
     for k in range(first, first + frames):
         c0 = time.process_time()
@@ -66,8 +66,8 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
         if after_answer is not None:
             after_answer()
         c3 = time.process_time()
-        controls = [list(r.msg.controls[:4]) for peer, frame in answers if peer == "bridge"
-                    for r in from_core.parse(frame)]
+        controls = [list(m.controls[:4]) for peer, frame in answers if peer == "bridge"
+                    for m in link.decode(frame)]      # as the bridge's receive decodes them
         c4 = time.process_time()
         for c in controls:
             fdm.set_controls(c)
