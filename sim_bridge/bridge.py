@@ -28,7 +28,7 @@ import numpy as np
 
 from sim_bridge.failsafe import Failsafe
 from sim_bridge.frames import FrameEncoder, frame_time_us
-from sim_bridge.mavlink_io import MavlinkLink, mavlink2
+from sim_bridge.mavlink_io import ActuatorControls, MavlinkLink, mavlink2
 from sim_bridge.scenario import TURBULENCE_SEVERITIES, Scenario, Turbulence
 
 __all__ = ["BridgeError", "BridgeCounters", "RunResult", "Bridge", "configure_turbulence",
@@ -227,7 +227,7 @@ class Bridge:
                              f"{t_s - self._last_command_t:.2f} s: failsafe engaged (trim, wings "
                              f"level, then circle)", "failsafe engaged")
             self.failsafe.engage(t_s)
-        if self.failsafe.active:
+        if self.failsafe.engaged_at is not None:    # failsafe.active, without the call
             return self.failsafe.controls(t_s, state.euler, state.omega_body)
         return self.command
 
@@ -295,7 +295,7 @@ class Bridge:
         took = False
         while True:
             for m in self.link.receive(deadline - time.perf_counter(), spin_s):
-                if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                if type(m) is not ActuatorControls and m.get_type() != "HIL_ACTUATOR_CONTROLS":
                     self.counters.ignored_messages += 1
                     continue
                 controls = m.controls[:4]
@@ -314,7 +314,7 @@ class Bridge:
         self.command = controls
         self._last_command_t = t_us / 1e6
         self.counters.answers += 1
-        if self.failsafe.active:
+        if self.failsafe.engaged_at is not None:
             self._notice(f"t={t_us / 1e6:.3f} s: actuator commands are back: failsafe released",
                          "failsafe released")
             self.failsafe.release()

@@ -41,6 +41,10 @@ class CaptureLink:
     def queue_values(self, cls, *values, truth: bool = False) -> bytes:
         return self._keep(encode_values(cls, self.truth if truth else self.sensors, *values), truth)
 
+    def queuer(self, cls, truth: bool = False):
+        """``MavlinkLink.queuer``: :meth:`queue_values` of ``cls`` as a function of the values."""
+        return lambda *values: self.queue_values(cls, *values, truth=truth)
+
     def _keep(self, data: bytes, truth: bool) -> bytes:
         if not truth:
             self.messages.append(self.parser.decode(bytearray(data)))
