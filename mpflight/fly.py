@@ -28,6 +28,9 @@ from pathlib import Path
 #: the shipped default mission (installed with the package as the `missions` data folder)
 DEFAULT_MISSION = Path(str(resources.files("missions") / "default.waypoints"))
 TURBULENCE = ("none", "light", "moderate", "severe")
+#: after the mission is complete, the longest wait for an item's MISSION_ITEM_REACHED not seen
+#: yet (wall s: a lost datagram, or an item the mission completed without reaching)
+TAIL_CAP_S = 0.5
 
 
 def add_common(parser: argparse.ArgumentParser) -> None:
@@ -194,9 +197,12 @@ def fly(pair, client, mission, max_sim_s: float, timeout_s: float) -> dict:
             if not pair.alive():
                 reason = "a process ended"
                 break
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:   # the last MISSION_ITEM_REACHED/CURRENT in flight
-            client.poll(0.1)
+        # a MISSION_ITEM_REACHED still in flight (none, unless the link lost or reordered one)
+        end = time.monotonic() + TAIL_CAP_S
+        items = {it.seq for it in mission.items}
+        while reason == "complete" and not items <= set(client.reached) \
+                and time.monotonic() < end:
+            client.poll(0.02)
     finally:
         progress.end()
     return {"end_reason": reason, "gcs_reached": sorted(set(client.reached)),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -64,33 +65,78 @@ def flight_scenario(start: "Start", *, base: Path | None = None, seed: int | Non
     return scenario.to_toml(), scenario
 
 
-def _drain(stream, sink: list[str]) -> None:
+#: a bridge that has read its target starts within this (JSBSim and its trim are done by then)
+BRIDGE_START_TIMEOUT_S = 120.0
+#: the bridge's start line (stderr), printed just before it sends frame 0
+BRIDGE_STARTED = re.compile(r", bound \S+, sending to ")
+#: how long ``Pair.stop`` lets a child end after SIGTERM before SIGKILL
+STOP_GRACE_S = 10.0
+
+
+def _drain(stream, sink: list[str], wake: threading.Event | None = None) -> None:
+    """Append the stream's lines to ``sink`` until it ends, setting ``wake`` on each line and
+    at the end."""
     for line in iter(stream.readline, ""):
         sink.append(line)
+        if wake is not None:
+            wake.set()
+    if wake is not None:
+        wake.set()
 
 
 @dataclass
 class Child:
-    """A started child process with its stderr collected by a thread."""
+    """A started child process with its stderr collected by a thread (and its stdout too with
+    ``read_stdout``; else the caller reads ``proc.stdout``). ``wake``, when given, is set on
+    every line collected and when a stream ends (:meth:`Pair.start` waits on it)."""
     name: str
     proc: subprocess.Popen
     stderr: list[str] = field(default_factory=list)
+    stdout: list[str] = field(default_factory=list)
+    read_stdout: bool = False
+    wake: threading.Event | None = None
 
     def __post_init__(self) -> None:
-        threading.Thread(target=_drain, args=(self.proc.stderr, self.stderr), daemon=True).start()
+        self._threads = [self._collect(self.proc.stderr, self.stderr)]
+        if self.read_stdout:
+            self._threads.append(self._collect(self.proc.stdout, self.stdout))
+
+    def _collect(self, stream, sink: list[str]) -> threading.Thread:
+        thread = threading.Thread(target=_drain, args=(stream, sink, self.wake), daemon=True)
+        thread.start()
+        return thread
 
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, grace_s: float = 10.0) -> int:
+    def collected(self, timeout_s: float = 2.0) -> None:
+        """Wait until the collecting threads have read the ended child's last lines."""
+        for thread in self._threads:
+            thread.join(timeout_s)
+
+    def signal(self) -> None:
+        """SIGTERM, if it still runs."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> int:
+        """SIGTERM, then SIGKILL after ``grace_s``; the exit status."""
+        self.signal()
+        try:
+            self.proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.collected()
         return self.proc.returncode
+
+    def failure(self, what: str) -> str:
+        """``<name> <what> (exit N): <its last stderr lines>``, once its output is read."""
+        if self.alive():
+            return f"{self.name} {what}: {''.join(self.stderr[-20:]).strip()}"
+        self.collected()
+        return (f"{self.name} {what} (exit {self.proc.returncode}): "
+                f"{''.join(self.stderr[-20:]).strip()}")
 
 
 def _die_with_parent() -> None:
@@ -102,34 +148,70 @@ def _die_with_parent() -> None:
         pass
 
 
-def _spawn(name: str, args: list[str]) -> Child:
+def _spawn(name: str, args: list[str], wake: threading.Event | None = None,
+           stdin: int = subprocess.DEVNULL) -> Child:
+    """``python -m ARGS...`` with stdout and stderr collected (:class:`Child`)."""
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
-    proc = subprocess.Popen([sys.executable, "-m", *args], stdin=subprocess.DEVNULL,
+    proc = subprocess.Popen([sys.executable, "-m", *args], stdin=stdin,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-    return Child(name, proc)
+    return Child(name, proc, read_stdout=True, wake=wake or threading.Event())
 
 
-def _ready_line(child: Child, timeout_s: float = READY_TIMEOUT_S) -> dict[str, str]:
-    """Wait for ``READY key=value ...`` on the child's stdout; a ``FOXGLOVE <url>`` line before
-    it (the companion's live view) is returned as ``foxglove=<url>``."""
-    deadline = time.monotonic() + timeout_s
+def _ready_fields(child: Child) -> dict[str, str] | None:
+    """The fields of the child's ``READY key=value ...`` line, None before it; a ``FOXGLOVE
+    <url>`` line before it (the companion's live view) is returned as ``foxglove=<url>``."""
     extra: dict[str, str] = {}
-    while time.monotonic() < deadline:
-        line = child.proc.stdout.readline()
-        if not line:
-            break
+    for line in list(child.stdout):
         if line.startswith("FOXGLOVE "):
             extra["foxglove"] = line.split()[1]
         if line.startswith("READY"):
             return {**extra, **dict(kv.split("=", 1) for kv in line.split()[1:])}
-    child.stop(1.0)
-    raise RuntimeError(f"{child.name} did not start: {''.join(child.stderr[-20:])}")
+    return None
+
+
+def _bridge_started(child: Child) -> bool | None:
+    """True once the bridge printed its start line (:data:`BRIDGE_STARTED`), else None."""
+    return True if any(BRIDGE_STARTED.search(line) for line in list(child.stderr)) else None
+
+
+def _counters_line(child: Child) -> bool | None:
+    return True if any("counters" in line for line in list(child.stderr)) else None
+
+
+def _until(child: Child, found, timeout_s: float) -> None:
+    """Wait until ``found(child)`` is not None, the child has ended or ``timeout_s`` passed."""
+    deadline = time.monotonic() + timeout_s
+    while found(child) is None and child.alive() and time.monotonic() < deadline:
+        child.wake.wait(0.05)
+        child.wake.clear()
+
+
+def _await(child: Child, found, timeout_s: float, watch: tuple[Child, ...] = ()):
+    """What ``found(child)`` returns once it is not None, waiting on the child's output; raises
+    RuntimeError naming the child and its stderr when it (or one of ``watch``) ends first or
+    nothing is found within ``timeout_s`` wall seconds."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        child.wake.clear()
+        result = found(child)
+        if result is not None:
+            return result
+        for c in (child, *watch):
+            if not c.alive():
+                raise RuntimeError(c.failure("did not start" if c is child else "ended"))
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise RuntimeError(child.failure(f"did not start within {timeout_s:g} s"))
+        child.wake.wait(min(left, 0.05))     # also a poll for the ones watched (no output)
 
 
 class Pair:
-    """The companion and the bridge, started in that order (the bridge sends to the companion)."""
+    """The companion and the bridge, started at the same time (their imports, the companion's
+    controllers, JSBSim and its trim load in parallel); the bridge is given the companion's
+    bound port (``--target -``: on its stdin) once the companion is READY, so the bridge sends
+    nothing before the companion listens (the first frame is the first datagram it reads)."""
 
     def __init__(self, companion_args: list[str], scenario_path: Path, bridge_args: list[str] = ()):
         self.companion_args = companion_args
@@ -145,17 +227,35 @@ class Pair:
         self.via: dict = {}
 
     def start(self) -> "Pair":
-        self.companion = _spawn("companion", ["companion", "--bridge-port", "127.0.0.1:0",
-                                              *self.companion_args])
-        self.ports = _ready_line(self.companion)
-        for name in ("bridge", "gcs"):
-            if name in self.via:
-                self.ports[f"{name}_via"] = str(self.via[name](int(self.ports[name])))
-        bridge_port = self.ports.get("bridge_via", self.ports["bridge"])
-        self.bridge = _spawn("bridge", ["sim_bridge", str(self.scenario_path), "--port",
-                                        "127.0.0.1:0", "--target",
-                                        f"127.0.0.1:{bridge_port}", *self.bridge_args])
+        """Start both; returns once the companion is READY and the bridge has started (about to
+        send frame 0). A child that ends first, or does not start in time, stops both and raises
+        RuntimeError naming it with its last stderr lines."""
+        try:
+            self.companion = _spawn("companion", ["companion", "--bridge-port", "127.0.0.1:0",
+                                                  *self.companion_args])
+            self.bridge = _spawn("bridge", ["sim_bridge", str(self.scenario_path), "--port",
+                                            "127.0.0.1:0", "--target", "-", *self.bridge_args],
+                                 stdin=subprocess.PIPE)
+            self.ports = _await(self.companion, _ready_fields, READY_TIMEOUT_S, (self.bridge,))
+            for name in ("bridge", "gcs"):
+                if name in self.via:
+                    self.ports[f"{name}_via"] = str(self.via[name](int(self.ports[name])))
+            self._give_target(self.ports.get("bridge_via", self.ports["bridge"]))
+            _await(self.bridge, _bridge_started, BRIDGE_START_TIMEOUT_S, (self.companion,))
+        except BaseException:
+            self.stop()
+            raise
         return self
+
+    def _give_target(self, port: str) -> None:
+        """The bridge's ``--target -`` line (a bridge that ended already is reported by the
+        wait for its start)."""
+        stdin = self.bridge.proc.stdin
+        try:
+            stdin.write(f"127.0.0.1:{port}\n")
+            stdin.close()
+        except BrokenPipeError:
+            pass
 
     def kill_companion(self) -> None:
         """SIGKILL the companion (no clean-up: its log is left unfinished, its state file as it
@@ -174,7 +274,7 @@ class Pair:
         self.companion = _spawn("companion", ["companion", *self.companion_args,
                                               "--bridge-port", f"127.0.0.1:{bridge}",
                                               "--gcs-port", f"127.0.0.1:{gcs}", *extra_args])
-        ready = _ready_line(self.companion)
+        ready = _await(self.companion, _ready_fields, READY_TIMEOUT_S)
         if (ready["bridge"], ready["gcs"]) != (bridge, gcs):
             raise RuntimeError(f"restarted companion bound other ports: {ready}")
         return ready
@@ -187,7 +287,14 @@ class Pair:
         return all(c is not None and c.alive() for c in (self.companion, self.bridge))
 
     def stop(self) -> None:
-        """Bridge first (it prints its counters), then the companion (it closes its log)."""
+        """SIGTERM to the bridge first; once it has printed its counters (its loop is over: no
+        more frames to answer), SIGTERM to the companion (it closes its log) while the bridge
+        exits; then wait for both (SIGKILL after ``STOP_GRACE_S``)."""
+        if self.bridge is not None:
+            self.bridge.signal()
+            _until(self.bridge, _counters_line, STOP_GRACE_S)
+        if self.companion is not None:
+            self.companion.signal()
         for child in (self.bridge, self.companion):
             if child is not None:
                 child.stop()

@@ -48,7 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "with --hold-trim any free port; port 0: any free)")
     parser.add_argument("--target", default=None, metavar="HOST:PORT",
                         help=f"where the bridge sends (default {LOOPBACK}:{DEFAULT_COMPANION_PORT}; "
-                             "with --hold-trim nowhere unless given)")
+                             "with --hold-trim nowhere unless given; '-': read HOST:PORT from "
+                             "the first line of stdin once JSBSim is trimmed, so a program can "
+                             "start the bridge while its companion is still binding)")
 
 
 def _scenario_from(args: argparse.Namespace):
@@ -64,15 +66,34 @@ def _scenario_from(args: argparse.Namespace):
                              lockstep_spin_s=args.lockstep_spin)
 
 
+#: ``--target`` value: read the target from stdin (``_target_from_stdin``)
+TARGET_FROM_STDIN = "-"
+
+
 def _addresses(args: argparse.Namespace) -> tuple[tuple[str, int], tuple[str, int] | None]:
     """(bind, target). A --hold-trim run needs no peer: any free port, and it sends nowhere
-    unless --target is given (so it never disturbs a companion that is running)."""
+    unless --target is given (so it never disturbs a companion that is running). With
+    ``--target -`` the target is None here and read later (:func:`_target_from_stdin`)."""
     from sim_bridge.mavlink_io import parse_address
 
     port = args.port or (f"{LOOPBACK}:0" if args.hold_trim else f"{LOOPBACK}:{DEFAULT_BRIDGE_PORT}")
+    if args.target == TARGET_FROM_STDIN:
+        return parse_address(port), None
     if args.target is not None:
         return parse_address(port), parse_address(args.target)
     return parse_address(port), None if args.hold_trim else (LOOPBACK, DEFAULT_COMPANION_PORT)
+
+
+def _target_from_stdin() -> tuple[str, int]:
+    """``--target -``: the first line of stdin, ``HOST:PORT`` (``mpflight.pair`` writes it once
+    the companion has bound its port: the bridge's JSBSim start and trim run meanwhile).
+    Raises ValueError naming what came instead."""
+    from sim_bridge.mavlink_io import parse_address
+
+    line = sys.stdin.readline().strip()
+    if not line:
+        raise ValueError("--target -: stdin ended before a HOST:PORT line")
+    return parse_address(line)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +121,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         fdm, tp = start_vehicle(sc)
+        if args.target == TARGET_FROM_STDIN:
+            target = _target_from_stdin()
         link = MavlinkLink(bind, target)
+    except ValueError as exc:
+        print(f"mpflight sim: {exc}", file=sys.stderr)
+        return 2
     except (BridgeError, OSError) as exc:
         print(f"mpflight sim: {exc}", file=sys.stderr)
         return 1

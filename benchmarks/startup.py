@@ -1,0 +1,205 @@
+"""Start-up and shut-down of ``mpflight fly``: where the wall time outside the flight goes.
+
+Run: ``PYTHONPATH=. python benchmarks/startup.py [--tree DIR ...] [--rounds 3]``. Each ``--tree``
+is a checkout of this project (default: this one); to compare with the main branch::
+
+    git worktree add /tmp/startup-base main
+    PYTHONPATH=. python benchmarks/startup.py --tree /tmp/startup-base --tree . --rounds 3
+
+Every round runs, for each tree in turn (interleaved, so the machine's drifting load hits every
+tree alike), two flights of the default mission, calm, seed 1:
+
+1. the steps of ``mpflight.fly.run`` in a child process (``PYTHONPATH`` = the tree), timed from
+   outside its functions (``mpflight.pair._spawn`` is wrapped to time-stamp the children's
+   starts, a thread watches the bridge's stderr for its start line every millisecond, the GCS
+   client's ``fly_mission`` and ``poll`` are wrapped to stamp the upload's end and the first
+   MISSION_CURRENT saying COMPLETE), phases in wall seconds:
+   spawn -> READY of the companion (``Pair.start`` returns once it is READY), the bridge's spawn
+   -> first frame (its ``mpflight sim: lockstep ... bound`` line, printed just before it sends
+   frame 0), start -> first frame, the mission upload (``GcsClient.fly_mission``: home, upload,
+   arm, start), the flight (upload done -> COMPLETE seen), the tail (COMPLETE -> ``fly`` returns),
+   the stop (``Pair.stop``), and the summary (``companion.metrics.flight_metrics`` reading the
+   log); plus the CPU seconds of the parent and of both children (``RUSAGE_CHILDREN``);
+2. ``python -m mpflight fly`` itself, end to end: its process wall time and the summary's
+   ``wall_seconds`` and ``realtime_factor``.
+
+The table shows each phase's median over the rounds (min-max in brackets). Timing on a shared
+machine is noisy: compare trees within one run of this script, not across runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve()
+#: (key, label) of the phases, in the order they happen
+PHASES = (("companion_ready", "spawn -> READY, companion"),
+          ("bridge_ready", "spawn -> first frame, bridge"),
+          ("first_frame", "start -> first frame"),
+          ("upload", "mission upload (home, items, arm, start)"),
+          ("flight", "flight (upload -> COMPLETE)"),
+          ("tail", "tail (COMPLETE -> fly returns)"),
+          ("stop", "stop (Pair.stop)"),
+          ("summary", "summary (log read)"),
+          ("total", "total (prepare -> summary)"),
+          ("cpu", "CPU s, parent + children"),
+          ("fly_process", "mpflight fly: process wall"),
+          ("fly_wall", "mpflight fly: wall_seconds"),
+          ("fly_rtf", "mpflight fly: realtime_factor"),
+          ("sim", "simulated seconds"))
+
+
+def one_flight(log_dir: Path) -> dict[str, float]:
+    """Fly the default mission as ``mpflight.fly.run`` does, returning the phases (wall s)."""
+    import resource
+
+    from mpflight import fly as F
+    from mpflight import pair as P
+    from mpflight.gcs_client import GcsClient
+    from pymavlink.dialects.v20.common import MISSION_STATE_COMPLETE as complete
+
+    stamps: dict[str, float] = {}
+    spawned: dict[str, float] = {}
+    spawn = P._spawn
+
+    def timed_spawn(name, *a, **kw):
+        spawned.setdefault(name, time.monotonic())
+        return spawn(name, *a, **kw)
+
+    P._spawn = timed_spawn
+    parser = argparse.ArgumentParser()
+    F.add_arguments(parser)
+    args = parser.parse_args(["--log", str(log_dir / "fly.mcap")])
+    cpu0 = time.process_time()
+    t0 = time.monotonic()
+    mission_path, mission, log_path, scenario_path, flown = F.setup(args, "fly")
+    client = GcsClient()
+    upload, poll = client.fly_mission, client.poll
+
+    def timed_upload(*a, **kw):
+        upload(*a, **kw)
+        stamps["uploaded"] = time.monotonic()
+
+    def timed_poll(*a, **kw):
+        out = poll(*a, **kw)
+        if client.mission_state == complete and "complete" not in stamps:
+            stamps["complete"] = time.monotonic()
+        return out
+
+    client.fly_mission, client.poll = timed_upload, timed_poll
+    pair = P.Pair(F.companion_args(args, flown, mission_path, mission, log_path,
+                                   f"127.0.0.1:{client.address[1]}", hold=True), scenario_path)
+    watcher = threading.Thread(target=_watch_bridge, args=(pair, stamps), daemon=True)
+    start = time.monotonic()
+    watcher.start()
+    try:
+        pair.start()
+        ready = time.monotonic()
+        seen = F.fly(pair, client, mission, args.max_sim_s, args.timeout)
+        flown_end = time.monotonic()
+    finally:
+        pair.stop()
+        client.close()
+    stopped = time.monotonic()
+    from companion.metrics import flight_metrics
+    summary = flight_metrics(str(log_path), len(mission.items))
+    end = time.monotonic()
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if seen.get("end_reason") != "complete":
+        raise SystemExit(f"the flight did not complete: {seen.get('end_reason')}")
+    return {"companion_ready": ready - start,
+            "bridge_ready": stamps["bridge"] - spawned["bridge"],
+            "first_frame": stamps["bridge"] - start,
+            "upload": stamps["uploaded"] - ready,
+            "flight": stamps["complete"] - stamps["uploaded"],
+            "tail": flown_end - stamps["complete"], "stop": stopped - flown_end,
+            "summary": end - stopped, "total": end - t0,
+            "cpu": time.process_time() - cpu0 + kids.ru_utime + kids.ru_stime,
+            "sim": summary["sim_seconds"]}
+
+
+def _watch_bridge(pair, stamps: dict[str, float]) -> None:
+    """Stamp the bridge's start line (``mpflight sim: lockstep ... bound``: frame 0 follows) as
+    ``stamps["bridge"]``, looking every millisecond."""
+    while "bridge" not in stamps:
+        child = pair.bridge
+        if child is not None and any(", bound " in line for line in list(child.stderr)):
+            stamps["bridge"] = time.monotonic()
+        time.sleep(0.001)
+
+
+def fly_process(tree: Path, log_dir: Path) -> dict[str, float]:
+    """``python -m mpflight fly`` end to end in ``tree``."""
+    summary = log_dir / "summary.json"
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "mpflight", "fly", "--log", str(log_dir / "e2e.mcap"),
+                    "--summary", str(summary)], env=_env(tree), cwd=log_dir, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.monotonic() - t0
+    s = json.loads(summary.read_text())
+    return {"fly_process": wall, "fly_wall": s["wall_seconds"], "fly_rtf": s["realtime_factor"]}
+
+
+def _env(tree: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(tree)}
+
+
+def measure(tree: Path) -> dict[str, float]:
+    """One round for ``tree``: the timed steps (in a child process) and ``mpflight fly``."""
+    with tempfile.TemporaryDirectory(prefix="startup-bench-") as tmp:
+        out = subprocess.run([sys.executable, str(HERE), "--one", tmp], env=_env(tree),
+                             cwd=tmp, check=True, capture_output=True, text=True)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        row.update(fly_process(tree, Path(tmp)))
+    return row
+
+
+def table(trees: list[Path], rows: dict[Path, list[dict[str, float]]]) -> str:
+    width = 44
+    head = f"{'phase (wall s, median [min-max])':{width}}" + "".join(
+        f"{t.name or str(t):>24}" for t in trees)
+    lines = [head, "-" * len(head)]
+    for key, label in PHASES:
+        cells = []
+        for t in trees:
+            vals = [r[key] for r in rows[t]]
+            cells.append(f"{statistics.median(vals):7.3f} [{min(vals):.2f}-{max(vals):.2f}]")
+        lines.append(f"{label:{width}}" + "".join(f"{c:>24}" for c in cells))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tree", action="append", type=Path, default=None,
+                        help="a checkout to measure (repeatable; default: this one)")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.one is not None:
+        from contract.threads import one_blas_thread
+        one_blas_thread()
+        print(json.dumps(one_flight(Path(args.one))))
+        return 0
+    trees = [t.resolve() for t in (args.tree or [HERE.parent.parent])]
+    rows: dict[Path, list[dict[str, float]]] = {t: [] for t in trees}
+    print(f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} CPUs, {args.rounds} rounds",
+          flush=True)
+    for r in range(args.rounds):
+        for t in trees:
+            rows[t].append(measure(t))
+            print(f"round {r + 1} {t}: total {rows[t][-1]['total']:.2f} s, fly "
+                  f"{rows[t][-1]['fly_rtf']:.1f}x", flush=True)
+    print(table(trees, rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
