@@ -14,9 +14,11 @@ tree alike), two flights of the default mission, calm, seed 1:
    starts, a thread watches the bridge's stderr for its start line every millisecond, the GCS
    client's ``fly_mission`` and ``poll`` are wrapped to stamp the upload's end and the first
    MISSION_CURRENT saying COMPLETE), phases in wall seconds:
-   spawn -> READY of the companion (``Pair.start`` returns once it is READY), the bridge's spawn
-   -> first frame (its ``mpflight sim: lockstep ... bound`` line, printed just before it sends
-   frame 0), start -> first frame, the mission upload (``GcsClient.fly_mission``: home, upload,
+   spawn -> READY of the companion (its READY line, or ``Pair.start``'s return in a tree whose
+   ``Pair.start`` returns at READY), the bridge's spawn
+   -> ready to send (JSBSim trimmed: its ``reading the target`` line; a bridge that is given its
+   target on the command line prints none: its ``mpflight sim: lockstep ... bound`` line, printed
+   just before it sends frame 0), start -> first frame (that ``bound`` line), the mission upload (``GcsClient.fly_mission``: home, upload,
    arm, start), the flight (upload done -> COMPLETE seen), the tail (COMPLETE -> ``fly`` returns),
    the stop (``Pair.stop``), and the summary (``companion.metrics.flight_metrics`` reading the
    log); plus the CPU seconds of the parent and of both children (``RUSAGE_CHILDREN``);
@@ -42,7 +44,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve()
 #: (key, label) of the phases, in the order they happen
 PHASES = (("companion_ready", "spawn -> READY, companion"),
-          ("bridge_ready", "spawn -> first frame, bridge"),
+          ("bridge_ready", "spawn -> trimmed, bridge"),
           ("first_frame", "start -> first frame"),
           ("upload", "mission upload (home, items, arm, start)"),
           ("flight", "flight (upload -> COMPLETE)"),
@@ -115,8 +117,8 @@ def one_flight(log_dir: Path) -> dict[str, float]:
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     if seen.get("end_reason") != "complete":
         raise SystemExit(f"the flight did not complete: {seen.get('end_reason')}")
-    return {"companion_ready": ready - start,
-            "bridge_ready": stamps["bridge"] - spawned["bridge"],
+    return {"companion_ready": stamps.get("ready", ready) - start,
+            "bridge_ready": stamps["trimmed"] - spawned["bridge"],
             "first_frame": stamps["bridge"] - start,
             "upload": stamps["uploaded"] - ready,
             "flight": stamps["complete"] - stamps["uploaded"],
@@ -128,11 +130,23 @@ def one_flight(log_dir: Path) -> dict[str, float]:
 
 def _watch_bridge(pair, stamps: dict[str, float]) -> None:
     """Stamp the bridge's start line (``mpflight sim: lockstep ... bound``: frame 0 follows) as
-    ``stamps["bridge"]``, looking every millisecond."""
+    ``stamps["bridge"]`` and the line it prints when trimmed, before it reads its target from
+    stdin (``--target -``), as ``stamps["trimmed"]``, and the companion's READY line as
+    ``stamps["ready"]`` when the pair collects its stdout (else ``Pair.start`` returns at READY),
+    looking every millisecond."""
     while "bridge" not in stamps:
+        companion = pair.companion
+        if "ready" not in stamps and any(s.startswith("READY") for s in
+                                         list(getattr(companion, "stdout", None) or [])):
+            stamps["ready"] = time.monotonic()
         child = pair.bridge
-        if child is not None and any(", bound " in line for line in list(child.stderr)):
-            stamps["bridge"] = time.monotonic()
+        lines = list(child.stderr) if child is not None else []
+        now = time.monotonic()
+        if "trimmed" not in stamps and any("trimmed, reading the target" in s for s in lines):
+            stamps["trimmed"] = now
+        if any(", bound " in s for s in lines):
+            stamps["bridge"] = now
+            stamps.setdefault("trimmed", now)
         time.sleep(0.001)
 
 

@@ -95,6 +95,7 @@ class Child:
     stdout: list[str] = field(default_factory=list)
     read_stdout: bool = False
     wake: threading.Event | None = None
+    _signalled: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._threads = [self._collect(self.proc.stderr, self.stderr)]
@@ -115,8 +116,10 @@ class Child:
             thread.join(timeout_s)
 
     def signal(self) -> None:
-        """SIGTERM, if it still runs."""
-        if self.proc.poll() is None:
+        """SIGTERM, once, if it still runs (a second one could end it mid-exit, its handler
+        gone)."""
+        if self.proc.poll() is None and not self._signalled:
+            self._signalled = True
             self.proc.send_signal(signal.SIGTERM)
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> int:

@@ -90,6 +90,8 @@ def _target_from_stdin() -> tuple[str, int]:
     Raises ValueError naming what came instead."""
     from sim_bridge.mavlink_io import parse_address
 
+    print("mpflight sim: trimmed, reading the target HOST:PORT from stdin", file=sys.stderr,
+          flush=True)
     line = sys.stdin.readline().strip()
     if not line:
         raise ValueError("--target -: stdin ended before a HOST:PORT line")
