@@ -1,12 +1,12 @@
 """``python -m companion``: the same as ``mpflight companion``."""
 from __future__ import annotations
 
+from contract.entry import exit_now
 from contract.threads import one_blas_thread
 
 one_blas_thread()   # before numpy loads
 
 import argparse  # noqa: E402
-import sys  # noqa: E402
 
 from companion import cli  # noqa: E402
 
@@ -18,4 +18,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())   # no interpreter teardown: everything is closed by now (contract.entry)

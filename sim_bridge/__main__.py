@@ -1,12 +1,12 @@
 """``python -m sim_bridge``: the same as ``mpflight sim`` (see :mod:`sim_bridge.cli`)."""
 from __future__ import annotations
 
+from contract.entry import exit_now
 from contract.threads import one_blas_thread
 
 one_blas_thread()   # before numpy loads
 
 import argparse  # noqa: E402
-import sys  # noqa: E402
 
 from sim_bridge import cli  # noqa: E402
 
@@ -18,4 +18,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())   # no interpreter teardown: everything is closed by now (contract.entry)
