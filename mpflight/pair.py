@@ -151,15 +151,14 @@ def _die_with_parent() -> None:
         pass
 
 
-def _spawn(name: str, args: list[str], wake: threading.Event | None = None,
-           stdin: int = subprocess.DEVNULL) -> Child:
+def _spawn(name: str, args: list[str], stdin: int = subprocess.DEVNULL) -> Child:
     """``python -m ARGS...`` with stdout and stderr collected (:class:`Child`)."""
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     proc = subprocess.Popen([sys.executable, "-m", *args], stdin=stdin,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-    return Child(name, proc, read_stdout=True, wake=wake or threading.Event())
+    return Child(name, proc, read_stdout=True, wake=threading.Event())
 
 
 def _ready_fields(child: Child) -> dict[str, str] | None:
@@ -183,31 +182,32 @@ def _counters_line(child: Child) -> bool | None:
     return True if any("counters" in line for line in list(child.stderr)) else None
 
 
-def _until(child: Child, found, timeout_s: float) -> None:
-    """Wait until ``found(child)`` is not None, the child has ended or ``timeout_s`` passed."""
-    deadline = time.monotonic() + timeout_s
-    while found(child) is None and child.alive() and time.monotonic() < deadline:
-        child.wake.wait(0.05)
-        child.wake.clear()
-
-
-def _await(child: Child, found, timeout_s: float, watch: tuple[Child, ...] = ()):
-    """What ``found(child)`` returns once it is not None, waiting on the child's output; raises
-    RuntimeError naming the child and its stderr when it (or one of ``watch``) ends first or
-    nothing is found within ``timeout_s`` wall seconds."""
+def _watch(child: Child, found, timeout_s: float, watch: tuple[Child, ...] = ()):
+    """Wait on the child's output until ``found(child)`` is not None: returns (that, None), or
+    (None, the one that ended first: ``child`` or one of ``watch``), or (None, None) once
+    ``timeout_s`` wall seconds have passed."""
     deadline = time.monotonic() + timeout_s
     while True:
         child.wake.clear()
         result = found(child)
         if result is not None:
-            return result
-        for c in (child, *watch):
-            if not c.alive():
-                raise RuntimeError(c.failure("did not start" if c is child else "ended"))
+            return result, None
+        ended = next((c for c in (child, *watch) if not c.alive()), None)
         left = deadline - time.monotonic()
-        if left <= 0:
-            raise RuntimeError(child.failure(f"did not start within {timeout_s:g} s"))
+        if ended is not None or left <= 0:
+            return None, ended
         child.wake.wait(min(left, 0.05))     # also a poll for the ones watched (no output)
+
+
+def _await(child: Child, found, timeout_s: float, watch: tuple[Child, ...] = ()):
+    """What ``found(child)`` returns (:func:`_watch`); raises RuntimeError naming the child and
+    its stderr when it (or one of ``watch``) ends first or nothing is found in time."""
+    result, ended = _watch(child, found, timeout_s, watch)
+    if result is not None:
+        return result
+    if ended is None:
+        raise RuntimeError(child.failure(f"did not start within {timeout_s:g} s"))
+    raise RuntimeError(ended.failure("did not start" if ended is child else "ended"))
 
 
 class Pair:
@@ -295,7 +295,7 @@ class Pair:
         exits; then wait for both (SIGKILL after ``STOP_GRACE_S``)."""
         if self.bridge is not None:
             self.bridge.signal()
-            _until(self.bridge, _counters_line, STOP_GRACE_S)
+            _watch(self.bridge, _counters_line, STOP_GRACE_S)
         if self.companion is not None:
             self.companion.signal()
         for child in (self.bridge, self.companion):
