@@ -25,7 +25,10 @@ tree alike), two flights of the default mission, calm, seed 1:
 2. ``python -m mpflight fly`` itself, end to end: its process wall time and the summary's
    ``wall_seconds`` and ``realtime_factor``.
 
-The table shows each phase's median over the rounds (min-max in brackets). Timing on a shared
+With ``--pycache`` each tree is also run with its bytecode cached (a column ``<tree> +pyc``):
+``PYTHONDONTWRITEBYTECODE=1`` (set in some environments) makes every process compile the
+project's modules from source at each start. The table shows each phase's median over the
+rounds (min-max in brackets). Timing on a shared
 machine is noisy: compare trees within one run of this script, not across runs.
 """
 from __future__ import annotations
@@ -39,6 +42,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 HERE = Path(__file__).resolve()
@@ -150,36 +154,60 @@ def _watch_bridge(pair, stamps: dict[str, float]) -> None:
         time.sleep(0.001)
 
 
-def fly_process(tree: Path, log_dir: Path) -> dict[str, float]:
-    """``python -m mpflight fly`` end to end in ``tree``."""
+def fly_process(col: Column, log_dir: Path) -> dict[str, float]:
+    """``python -m mpflight fly`` end to end in the column's checkout."""
     summary = log_dir / "summary.json"
     t0 = time.monotonic()
     subprocess.run([sys.executable, "-m", "mpflight", "fly", "--log", str(log_dir / "e2e.mcap"),
-                    "--summary", str(summary)], env=_env(tree), cwd=log_dir, check=True,
+                    "--summary", str(summary)], env=col.env(), cwd=log_dir, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.monotonic() - t0
     s = json.loads(summary.read_text())
     return {"fly_process": wall, "fly_wall": s["wall_seconds"], "fly_rtf": s["realtime_factor"]}
 
 
-def _env(tree: Path) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree)}
+@dataclass(frozen=True)
+class Column:
+    """A checkout, run as the environment says or with the bytecode cached in ``pycache``."""
+    tree: Path
+    pycache: Path | None = None
+
+    @property
+    def name(self) -> str:
+        return (self.tree.name or str(self.tree)) + (" +pyc" if self.pycache else "")
+
+    def env(self) -> dict[str, str]:
+        env = {**os.environ, "PYTHONPATH": str(self.tree)}
+        if self.pycache is not None:      # as a Python that writes bytecode runs it
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(self.pycache)
+        return env
+
+    def warm(self) -> None:
+        """Compile the checkout's packages into the cache (a first run would write them)."""
+        if self.pycache is not None:
+            subprocess.run([sys.executable, "-m", "compileall", "-q", *PACKAGES], check=True,
+                           env=self.env(), cwd=self.tree, stdout=subprocess.DEVNULL)
 
 
-def measure(tree: Path) -> dict[str, float]:
-    """One round for ``tree``: the timed steps (in a child process) and ``mpflight fly``."""
+#: the packages of a checkout that the flight imports
+PACKAGES = ("companion", "contract", "sim_bridge", "mpflight", "missions")
+
+
+def measure(col: Column) -> dict[str, float]:
+    """One round of ``col``: the timed steps (in a child process) and ``mpflight fly``."""
     with tempfile.TemporaryDirectory(prefix="startup-bench-") as tmp:
-        out = subprocess.run([sys.executable, str(HERE), "--one", tmp], env=_env(tree),
+        out = subprocess.run([sys.executable, str(HERE), "--one", tmp], env=col.env(),
                              cwd=tmp, check=True, capture_output=True, text=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
-        row.update(fly_process(tree, Path(tmp)))
+        row.update(fly_process(col, Path(tmp)))
     return row
 
 
-def table(trees: list[Path], rows: dict[Path, list[dict[str, float]]]) -> str:
+def table(trees: list[Column], rows: dict[Column, list[dict[str, float]]]) -> str:
     width = 44
     head = f"{'phase (wall s, median [min-max])':{width}}" + "".join(
-        f"{t.name or str(t):>24}" for t in trees)
+        f"{t.name:>24}" for t in trees)
     lines = [head, "-" * len(head)]
     for key, label in PHASES:
         cells = []
@@ -195,6 +223,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tree", action="append", type=Path, default=None,
                         help="a checkout to measure (repeatable; default: this one)")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--pycache", action="store_true",
+                        help="also measure each tree with its bytecode cached (in a temporary "
+                             "PYTHONPYCACHEPREFIX, PYTHONDONTWRITEBYTECODE unset): what a "
+                             "Python that writes bytecode, the default, starts with")
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.one is not None:
@@ -202,15 +234,23 @@ def main(argv: list[str] | None = None) -> int:
         one_blas_thread()
         print(json.dumps(one_flight(Path(args.one))))
         return 0
-    trees = [t.resolve() for t in (args.tree or [HERE.parent.parent])]
-    rows: dict[Path, list[dict[str, float]]] = {t: [] for t in trees}
-    print(f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} CPUs, {args.rounds} rounds",
-          flush=True)
-    for r in range(args.rounds):
-        for t in trees:
-            rows[t].append(measure(t))
-            print(f"round {r + 1} {t}: total {rows[t][-1]['total']:.2f} s, fly "
-                  f"{rows[t][-1]['fly_rtf']:.1f}x", flush=True)
+    with tempfile.TemporaryDirectory(prefix="startup-pyc-") as cache:
+        trees = []
+        for i, t in enumerate(args.tree or [HERE.parent.parent]):
+            trees.append(Column(t.resolve()))
+            if args.pycache:
+                trees.append(Column(t.resolve(), Path(cache) / str(i)))
+        for col in trees:
+            col.warm()
+        rows: dict[Column, list[dict[str, float]]] = {t: [] for t in trees}
+        print(f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} CPUs, {args.rounds} "
+              f"rounds, PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')}",
+              flush=True)
+        for r in range(args.rounds):
+            for col in trees:
+                rows[col].append(measure(col))
+                print(f"round {r + 1} {col.name}: total {rows[col][-1]['total']:.2f} s, fly "
+                      f"{rows[col][-1]['fly_rtf']:.1f}x", flush=True)
     print(table(trees, rows))
     return 0
 

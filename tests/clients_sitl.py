@@ -39,6 +39,11 @@ HOME_PASS_M = 25.0
 HOME_CIRCLE_MAX_M = 300.0
 #: not counted as "commands": periodic link keep-alives every GCS sends
 KEEPALIVE = {"HEARTBEAT"}
+#: commands that only ask for messages: left out of a GCS's "commands" (MAVProxy asks for
+#: HOME_POSITION every 2 s of wall time until it has one: a GCS that starts after the vehicle's
+#: first frame misses the HOME_POSITION sent when home was set)
+MESSAGE_REQUESTS = ("MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL",
+                    "MAV_CMD_GET_HOME_POSITION")
 
 
 @dataclass(frozen=True)
@@ -246,7 +251,7 @@ def check_flight_commands(sent: list[tuple[int, Any]], answered: list[tuple[int,
     kinds = {m.get_type() for _, m in sent}
     assert "MISSION_START" not in kinds and "SET_MODE" not in kinds
     story = [(t, name, p) for t, name, p in commands(sent)
-             if name not in ("MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL")]
+             if name not in MESSAGE_REQUESTS]
     got = [(name, p[:len(want)]) for (_, name, p), (_, want) in zip(story, expected)]
     assert len(story) == len(expected) and got == expected, story
     names = {name for name, _ in expected}
