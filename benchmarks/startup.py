@@ -63,8 +63,9 @@ PHASES = (("companion_ready", "spawn -> READY, companion"),
           ("sim", "simulated seconds"))
 
 
-def one_flight(log_dir: Path) -> dict[str, float]:
-    """Fly the default mission as ``mpflight.fly.run`` does, returning the phases (wall s)."""
+def one_flight(log_dir: Path, start_only: bool = False) -> dict[str, float]:
+    """Fly the default mission as ``mpflight.fly.run`` does, returning the phases (wall s);
+    ``start_only``: start the pair, stop it once the bridge has started (no mission)."""
     import resource
 
     from mpflight import fly as F
@@ -109,25 +110,32 @@ def one_flight(log_dir: Path) -> dict[str, float]:
     try:
         pair.start()
         ready = time.monotonic()
-        seen = F.fly(pair, client, mission, args.max_sim_s, args.timeout)
-        flown_end = time.monotonic()
+        if start_only:
+            watcher.join(60.0)
+            flown_end = time.monotonic()
+            seen = {}
+        else:
+            seen = F.fly(pair, client, mission, args.max_sim_s, args.timeout)
+            flown_end = time.monotonic()
     finally:
         pair.stop()
         client.close()
     stopped = time.monotonic()
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = {"companion_ready": stamps.get("ready", ready) - start,
+               "bridge_ready": stamps["trimmed"] - spawned["bridge"],
+               "first_frame": stamps["bridge"] - start, "stop": stopped - flown_end,
+               "cpu": time.process_time() - cpu0 + kids.ru_utime + kids.ru_stime}
+    if start_only:
+        return started
     from companion.metrics import flight_metrics
     summary = flight_metrics(str(log_path), len(mission.items))
     end = time.monotonic()
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     if seen.get("end_reason") != "complete":
         raise SystemExit(f"the flight did not complete: {seen.get('end_reason')}")
-    return {"companion_ready": stamps.get("ready", ready) - start,
-            "bridge_ready": stamps["trimmed"] - spawned["bridge"],
-            "first_frame": stamps["bridge"] - start,
-            "upload": stamps["uploaded"] - ready,
+    return {**started, "upload": stamps["uploaded"] - ready,
             "flight": stamps["complete"] - stamps["uploaded"],
-            "tail": flown_end - stamps["complete"], "stop": stopped - flown_end,
-            "summary": end - stopped, "total": end - t0,
+            "tail": flown_end - stamps["complete"], "summary": end - stopped, "total": end - t0,
             "cpu": time.process_time() - cpu0 + kids.ru_utime + kids.ru_stime,
             "sim": summary["sim_seconds"]}
 
@@ -194,13 +202,16 @@ class Column:
 PACKAGES = ("companion", "contract", "sim_bridge", "mpflight", "missions")
 
 
-def measure(col: Column) -> dict[str, float]:
-    """One round of ``col``: the timed steps (in a child process) and ``mpflight fly``."""
+def measure(col: Column, start_only: bool = False) -> dict[str, float]:
+    """One round of ``col``: the timed steps (in a child process) and ``mpflight fly``
+    (``start_only``: only the pair's start and stop, no flight)."""
     with tempfile.TemporaryDirectory(prefix="startup-bench-") as tmp:
-        out = subprocess.run([sys.executable, str(HERE), "--one", tmp], env=col.env(),
+        out = subprocess.run([sys.executable, str(HERE), "--one", tmp,
+                              *(["--start-only"] if start_only else [])], env=col.env(),
                              cwd=tmp, check=True, capture_output=True, text=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
-        row.update(fly_process(col, Path(tmp)))
+        if not start_only:
+            row.update(fly_process(col, Path(tmp)))
     return row
 
 
@@ -210,6 +221,8 @@ def table(trees: list[Column], rows: dict[Column, list[dict[str, float]]]) -> st
         f"{t.name:>24}" for t in trees)
     lines = [head, "-" * len(head)]
     for key, label in PHASES:
+        if any(key not in r for t in trees for r in rows[t]):
+            continue
         cells = []
         for t in trees:
             vals = [r[key] for r in rows[t]]
@@ -227,12 +240,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="also measure each tree with its bytecode cached (in a temporary "
                              "PYTHONPYCACHEPREFIX, PYTHONDONTWRITEBYTECODE unset): what a "
                              "Python that writes bytecode, the default, starts with")
+    parser.add_argument("--start-only", action="store_true",
+                        help="only start the pair and stop it once the bridge has started (the "
+                             "start and stop phases, many rounds quickly)")
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.one is not None:
         from contract.threads import one_blas_thread
         one_blas_thread()
-        print(json.dumps(one_flight(Path(args.one))))
+        print(json.dumps(one_flight(Path(args.one), args.start_only)))
         return 0
     with tempfile.TemporaryDirectory(prefix="startup-pyc-") as cache:
         trees = []
@@ -248,9 +264,9 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         for r in range(args.rounds):
             for col in trees:
-                rows[col].append(measure(col))
-                print(f"round {r + 1} {col.name}: total {rows[col][-1]['total']:.2f} s, fly "
-                      f"{rows[col][-1]['fly_rtf']:.1f}x", flush=True)
+                rows[col].append(measure(col, args.start_only))
+                print(f"round {r + 1} {col.name}: first frame after "
+                      f"{rows[col][-1]['first_frame']:.2f} s", flush=True)
     print(table(trees, rows))
     return 0
 
