@@ -11,25 +11,27 @@ tree alike), two flights of the default mission, calm, seed 1:
 
 1. the steps of ``mpflight.fly.run`` in a child process (``PYTHONPATH`` = the tree), timed from
    outside its functions (``mpflight.pair._spawn`` is wrapped to time-stamp the children's
-   starts, a thread watches the bridge's stderr for its start line every millisecond, the GCS
-   client's ``fly_mission`` and ``poll`` are wrapped to stamp the upload's end and the first
-   MISSION_CURRENT saying COMPLETE), phases in wall seconds:
-   spawn -> READY of the companion (its READY line, or ``Pair.start``'s return in a tree whose
-   ``Pair.start`` returns at READY), the bridge's spawn
-   -> ready to send (JSBSim trimmed: its ``reading the target`` line; a bridge that is given its
-   target on the command line prints none: its ``mpflight sim: lockstep ... bound`` line, printed
-   just before it sends frame 0), start -> first frame (that ``bound`` line), the mission upload (``GcsClient.fly_mission``: home, upload,
-   arm, start), the flight (upload done -> COMPLETE seen), the tail (COMPLETE -> ``fly`` returns),
-   the stop (``Pair.stop``), and the summary (``companion.metrics.flight_metrics`` reading the
-   log); plus the CPU seconds of the parent and of both children (``RUSAGE_CHILDREN``);
+   starts, a thread watches the children's output every millisecond, the GCS client's
+   ``fly_mission`` and ``poll`` are wrapped to stamp the upload's end and the first
+   MISSION_CURRENT saying COMPLETE), phases in wall seconds: spawn -> READY of the companion
+   (its READY line, or ``Pair.start``'s return in a tree whose ``Pair.start`` returns at READY);
+   the bridge's spawn -> trimmed (its ``reading the target`` line with ``--target -``; a bridge
+   given its target on the command line prints none: its ``mpflight sim: lockstep ... bound``
+   line, printed just before it sends frame 0); start -> first frame (that ``bound`` line); the
+   mission upload (``GcsClient.fly_mission``: home, upload, arm, start); the flight (upload done
+   -> COMPLETE seen); the tail (COMPLETE -> ``fly`` returns); the stop (``Pair.stop``); the
+   summary (``companion.metrics.flight_metrics`` reading the log); plus the CPU seconds of the
+   parent and of both children (``RUSAGE_CHILDREN``);
 2. ``python -m mpflight fly`` itself, end to end: its process wall time and the summary's
    ``wall_seconds`` and ``realtime_factor``.
 
-With ``--pycache`` each tree is also run with its bytecode cached (a column ``<tree> +pyc``):
-``PYTHONDONTWRITEBYTECODE=1`` (set in some environments) makes every process compile the
-project's modules from source at each start. The table shows each phase's median over the
-rounds (min-max in brackets). Timing on a shared
-machine is noisy: compare trees within one run of this script, not across runs.
+``--start-only`` runs only the pair's start and stop (no mission, no ``mpflight fly``): many
+rounds in a minute. With ``--pycache`` each tree is also run with its bytecode cached (a column
+``<tree> +pyc``): ``PYTHONDONTWRITEBYTECODE=1`` (set in some environments) makes every process
+compile the project's modules from source at each start. The table shows each phase's median
+over the rounds, min-max in brackets. On a shared machine the load only adds time (two children
+starting at once on two cores busy with other work start one after the other): the minimum is
+the better estimate of an idle machine. Compare trees within one run, not across runs.
 """
 from __future__ import annotations
 
