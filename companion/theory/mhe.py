@@ -35,11 +35,12 @@ back to the unconstrained optimum - the Kalman-equivalent update - and says so i
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections import OrderedDict
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from companion.theory.kalman import (LinearSystem, ModelError, correct_covariance,
                                      predict_covariance, smoothed_covariance, steady_state,
@@ -49,6 +50,10 @@ ArrivalKind = Literal["smoothed", "filtered"]
 _FEAS_TOL = 1e-9   # constraint violation accepted as satisfied (absolute, in the constraint's units)
 _DUAL_TOL = 1e-10  # multiplier sign tolerance in the KKT check
 _WARM_CHANGES = 10  # active-set changes tried from the shifted guess before piqp is called
+#: priors P0 whose start-up work (``_StartPrior``) an estimator keeps: the wind estimator restarts
+#: after every gated or missed GNSS fix from P(k|k) + j Q, values that recur (in a 240 s seeded
+#: flight a third of the restarts reuse one of the last 8)
+_START_CACHE = 8
 
 
 @dataclass(frozen=True)
@@ -248,8 +253,13 @@ def prior_terms(wqp: WindowQP, system: LinearSystem, P: np.ndarray,
 class _Stage:
     """A window QP with its prior folded in: H, F and the precomputed maps of the lean step.
 
-    z_u = Zmap theta is the unconstrained optimum, slack(z_u) = h0 + Smap theta; Hinv_Gt serves
-    the equality-constrained solves on an active set; piqp is set up on first need."""
+    z_u = Zmap theta is the unconstrained optimum, slack(z_u) = h0 + Smap theta; Hinv_Gt serves the equality-constrained solves
+    on an active set and is computed on first need (most windows violate no constraint, and a
+    stage weighted by a restart's P0 serves one step only: H^-1 Gc' is the largest solve here);
+    piqp is set up on first need. The Cholesky factor and solves call LAPACK's dpotrf/dpotrs
+    directly (what ``scipy.linalg.cho_factor``/``cho_solve`` call, same results to the bit,
+    without their checks and dispatch, which cost several times the work on these 2-30 state
+    windows; H is finite by construction)."""
 
     def __init__(self, wqp: WindowQP, system: LinearSystem, constraints: Constraints,
                  Pi: np.ndarray, Pi_theta: np.ndarray, backend: str) -> None:
@@ -260,14 +270,32 @@ class _Stage:
         self.H[:n, :n] += Pi
         self.F = wqp.F_meas.copy()
         self.F[:n] -= Pi_theta
-        chol = sla.cho_factor(self.H)
-        self.Zmap = -sla.cho_solve(chol, self.F)
+        chol, info = lapack.dpotrf(self.H, lower=0, clean=0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"window QP Hessian (L = {wqp.L}) is not positive "
+                                        f"definite (dpotrf info {info})")
+        self._chol = chol
+        self.Zmap = -self._cho_solve(self.F)
         if wqp.Gc.size:
-            self.Hinv_Gt = sla.cho_solve(chol, wqp.Gc.T)
             self.Smap = wqp.E - wqp.Gc @ self.Zmap
+        self._Hinv_Gt: np.ndarray | None = None
         self.backend = backend
         self._piqp = None
         self._sparse: SparseWindow | None = None
+
+    def _cho_solve(self, rhs: np.ndarray) -> np.ndarray:
+        """H^-1 rhs from the Cholesky factor."""
+        x, info = lapack.dpotrs(self._chol, rhs, lower=0)
+        if info != 0:
+            raise ValueError(f"dpotrs: illegal argument {-info}")
+        return x
+
+    @property
+    def Hinv_Gt(self) -> np.ndarray:
+        """H^-1 Gc' (nz x constraint rows), computed on first use."""
+        if self._Hinv_Gt is None:
+            self._Hinv_Gt = self._cho_solve(self.wqp.Gc.T)
+        return self._Hinv_Gt
 
     def with_active_set(self, z_u: np.ndarray, h: np.ndarray, active: np.ndarray):
         """Equality-constrained optimum on ``active`` rows (Schur complement); None if singular."""
@@ -407,6 +435,17 @@ def shift_active(prev: np.ndarray, prev_L: int, L: int, rows, slid: bool) -> np.
     return new
 
 
+@dataclass
+class _StartPrior:
+    """What the steps T = 0..N after a (re)start compute from its P0 alone: the Riccati
+    recursion of eq. 3.4 started at P(0|-1) = P0 (``P_pred[T]`` = P(T|T-1), ``P_filt[T]`` =
+    P(T|T)) and the stages whose prior is weighted by P0^-1 (eq. 3.6), one per window length."""
+
+    P_pred: list[np.ndarray] = field(default_factory=list)
+    P_filt: list[np.ndarray] = field(default_factory=list)
+    stages: dict[int, _Stage] = field(default_factory=dict)
+
+
 class MovingHorizonEstimator:
     """Online MHE of eq. 3.7-3.8 (see the module docstring for the formulation).
 
@@ -440,10 +479,11 @@ class MovingHorizonEstimator:
             if not steady_weights:
                 raise ModelError("time-varying weights need P0")
             P0 = self._ss.P_pred
-        self.P0 = np.asarray(P0, dtype=float)
         self._GQG = system.G @ system.Q @ system.G.T
         self._windows: dict[int, WindowQP] = {}
-        self._stages: dict[tuple, _Stage] = {}
+        self._stages: dict[tuple, _Stage] = {}   # steady weights, T > N: (L, smoothed?)
+        self._starts: OrderedDict[bytes, _StartPrior] = OrderedDict()
+        self._set_prior(P0)
         self._steady_arrival_P = (steady_smoothed_covariance(system, N, self._ss)
                                   if arrival == "smoothed" else self._ss.P_pred)
         self.T = -1
@@ -460,18 +500,16 @@ class MovingHorizonEstimator:
 
     def restart(self, x0, P0=None) -> None:
         """Start again at T = -1 from the a-priori x(0) ~ N(x0, P0) (eq. 3.6), e.g. after a gap
-        in the measurements. The condensed windows and the steady full-window stage are kept
-        (they do not depend on the prior); the stages weighted by the old P0 are dropped."""
+        in the measurements. The condensed windows and the steady stages are kept (they do not
+        depend on the prior); the start-up work weighted by P0 is kept for the last
+        ``_START_CACHE`` values of P0 (exact bytes), so a restart from a recent one redoes none."""
         s = self.system
         self.x0 = np.asarray(x0, dtype=float).reshape(s.n)
         if P0 is None:
             if not self.steady_weights:
                 raise ModelError("time-varying weights need P0")
             P0 = self._ss.P_pred
-        self.P0 = np.asarray(P0, dtype=float)
-        steady_key = (self.N, True)   # the smoothed steady stage; a filtered one shares its key
-        self._stages = {k: v for k, v in self._stages.items()
-                        if self.steady_weights and self.arrival == "smoothed" and k == steady_key}
+        self._set_prior(P0)
         self.T = -1
         for buf in (self._Y, self._U, self._P_pred, self._P_filt, self._x_hist):
             buf.clear()
@@ -479,18 +517,38 @@ class MovingHorizonEstimator:
         self.last_theta = None
 
     # -- bookkeeping -----------------------------------------------------------------------
+    def _set_prior(self, P0) -> None:
+        """Make P0 the a-priori covariance of x(0) and look up (or open) its start-up work."""
+        self.P0 = np.asarray(P0, dtype=float)
+        key = self.P0.tobytes()
+        start = self._starts.pop(key, None)
+        self._starts[key] = self._start = start or _StartPrior()
+        if len(self._starts) > _START_CACHE:
+            self._starts.popitem(last=False)
+
     def _window(self, L: int) -> WindowQP:
         if L not in self._windows:
             self._windows[L] = build_window(self.system, L, self.constraints)
         return self._windows[L]
 
     def _advance_riccati(self) -> None:
-        if self.T == 0:
-            P_pred = self.P0
+        """P(T|T-1) and P(T|T) (eq. 3.4): while T <= N taken from (or added to) the start-up
+        work of P0; not needed once the window is full with steady weights (the DARE's
+        covariances weight and report from there on)."""
+        T, start = self.T, self._start
+        if T <= self.N and T < len(start.P_pred):
+            P_pred, P_filt = start.P_pred[T], start.P_filt[T]
+        elif T > self.N and self.steady_weights:
+            return
         else:
-            P_pred = predict_covariance(self._P_filt[-1], self.system.A, self._GQG)
+            P_pred = (self.P0 if T == 0 else
+                      predict_covariance(self._P_filt[-1], self.system.A, self._GQG))
+            P_filt = correct_covariance(P_pred, self.system.C, self.system.R)
+            if T <= self.N:
+                start.P_pred.append(P_pred)
+                start.P_filt.append(P_filt)
         self._P_pred.append(P_pred)
-        self._P_filt.append(correct_covariance(P_pred, self.system.C, self.system.R))
+        self._P_filt.append(P_filt)
         keep = self.N + 2
         del self._P_pred[:-keep], self._P_filt[:-keep]
 
@@ -517,8 +575,14 @@ class MovingHorizonEstimator:
         return _Stage(wqp, self.system, self.constraints, Pi, Pi_theta, self.backend)
 
     def _stage(self, L: int, P: np.ndarray, smoothed: bool) -> _Stage:
-        """The stage of this step: cached while its prior weight is constant."""
-        if not (self.steady_weights or self.T <= self.N):
+        """The stage of this step: cached while its prior weight is constant (per P0 while
+        T <= N, for good with steady weights after that)."""
+        if self.T <= self.N:   # full information: weighted by P0
+            stages = self._start.stages
+            if L not in stages:
+                stages[L] = self._make_stage(L, P, smoothed)
+            return stages[L]
+        if not self.steady_weights:
             return self._make_stage(L, P, smoothed)
         key = (L, smoothed)
         if key not in self._stages:
