@@ -36,3 +36,49 @@ def test_restart_equals_a_fresh_estimator(arrival):
         assert a.T == b.T
         assert np.allclose(a.x, b.x, atol=1e-9) and np.allclose(a.P, b.P, atol=1e-12)
     assert methods - {"unconstrained"}, "the box never bound: the test would not see stale stages"
+
+
+def _same(a, b) -> None:
+    """Bitwise-equal steps: estimate, window, covariances, how it was solved."""
+    assert a.T == b.T and (a.status, a.method) == (b.status, b.method)
+    for name in ("x", "x_window", "w", "v", "P", "arrival_P"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("arrival,steady", [("smoothed", True), ("filtered", True),
+                                            ("smoothed", False)])
+def test_restarts_from_recurring_priors_equal_fresh_estimators(arrival, steady):
+    """The start-up work kept per P0 (stages, Riccati steps) gives the very bits a fresh
+    estimator computes, for priors seen again after up to 11 others (beyond the 8 kept) too."""
+    rng = np.random.default_rng(11)    # seed recorded here
+    s = _system()
+    cons = Constraints(x=Polyhedron.box([-0.6, -0.6], [0.6, 0.6]))
+    priors = [np.diag([0.5 + 0.1 * i, 0.2]) for i in range(12)]
+    order = [0, 1, 0, 2, 3, 1, 4, 5, 6, 7, 8, 9, 10, 11, 0, 11, 2]
+    used = MovingHorizonEstimator(s, 6, np.zeros(2), priors[0], constraints=cons,
+                                  arrival=arrival, steady_weights=steady)
+    methods = set()
+    for i in order:
+        x0 = rng.normal(0.0, 0.3, 2)
+        used.restart(x0, priors[i])
+        fresh = MovingHorizonEstimator(s, 6, x0, priors[i], constraints=cons, arrival=arrival,
+                                       steady_weights=steady)
+        for k in range(int(rng.integers(3, 10))):   # restarts inside and after the first window
+            y, u = rng.normal(0.5, 0.5, 2), (rng.normal(0.0, 1.0) if k else None)
+            a, b = used.step(y, u), fresh.step(y, u)
+            _same(a, b)
+            methods.add(a.method)
+    assert methods - {"unconstrained"}, "the box never bound: active-set solves not exercised"
+
+
+def test_filtered_start_uses_p0_even_after_the_full_window_stage_was_built():
+    """Full information (eq. 3.6) up to T = N whatever the steady full-window stage holds."""
+    rng = np.random.default_rng(5)    # seed recorded here
+    s = _system()
+    P0 = np.diag([2.0, 0.7])
+    plain = MovingHorizonEstimator(s, 4, np.zeros(2), P0, arrival="filtered")
+    primed = MovingHorizonEstimator(s, 4, np.zeros(2), P0, arrival="filtered")
+    primed.full_window_stage()
+    for k in range(8):
+        y, u = rng.normal(0.0, 0.5, 2), (rng.normal() if k else None)
+        _same(plain.step(y, u), primed.step(y, u))
