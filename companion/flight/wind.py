@@ -251,7 +251,8 @@ class TriangleModel:
 
     def measurement(self, fix: _Fix, m: WindowMeans) -> tuple[np.ndarray, float]:
         """(y, alpha): the wind pseudo-measurement (v_g - R b)_NE and the solved alpha."""
-        air, alpha = air_velocity_ned(m.airspeed, *m.attitude, float(fix.vel_ned[2]),
+        # the attitude as Python floats: scalar arithmetic on numpy floats costs several times
+        air, alpha = air_velocity_ned(m.airspeed, *m.attitude.tolist(), float(fix.vel_ned[2]),
                                       self.cfg.solve_alpha)
         return fix.vel_ned[:2] - air[:2], alpha
 
@@ -561,11 +562,13 @@ class WindEstimator:
         tas = _between(self._tas, t_meas - half, t_meas + half) or _nearest(self._tas, t_meas)
         if not att or not tas:
             return None
-        # plain float sums: ~10 samples a window, where numpy's per-call cost dominates
-        n, pi = len(att), math.pi
-        ref = att[n // 2][3]
-        yaw = ref + sum((a[3] - ref + pi) % (2 * pi) - pi for a in att) / n
-        roll, pitch, p, q, r = (sum(a[k] for a in att) / n for k in (1, 2, 4, 5, 6))
+        # plain float sums over the columns: ~10 samples a window, where numpy's per-call
+        # cost dominates (the same sums, in the same order, as per-sample generators)
+        n, pi, two_pi = len(att), math.pi, 2 * math.pi
+        _, rolls, pitches, yaws, ps, qs, rs = zip(*att)
+        ref = yaws[n // 2]
+        yaw = ref + sum([(y - ref + pi) % two_pi - pi for y in yaws]) / n
+        roll, pitch, p, q, r = (sum(c) / n for c in (rolls, pitches, ps, qs, rs))
         u = self._mean_inputs(t_meas - self.config.gnss_period_s, t_meas)
         return WindowMeans(np.array([roll, pitch, yaw]), sum(v for _, v in tas) / len(tas),
                            np.array([p, q, r]), u)

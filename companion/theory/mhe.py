@@ -480,6 +480,8 @@ class MovingHorizonEstimator:
                 raise ModelError("time-varying weights need P0")
             P0 = self._ss.P_pred
         self._GQG = system.G @ system.Q @ system.G.T
+        self._dims = (system.n, system.m, system.q, system.p)
+        self._feedthrough = bool(np.any(system.D))   # else y - D u = y: skip the product
         self._windows: dict[int, WindowQP] = {}
         self._stages: dict[tuple, _Stage] = {}   # steady weights, T > N: (L, smoothed?)
         self._starts: OrderedDict[bytes, _StartPrior] = OrderedDict()
@@ -603,6 +605,7 @@ class MovingHorizonEstimator:
         """Process y(T) (and u(T-1)); return the estimate x(T|T) and its diagnostics."""
         t0 = time.perf_counter()
         s = self.system
+        n, _, q, p = self._dims
         L, theta, P, smoothed = self._ingest(y, u_prev, u_meas)
         stage = self._stage(L, P, smoothed)
         z = None
@@ -616,27 +619,30 @@ class MovingHorizonEstimator:
         else:
             status, method, reason = "optimal", "explicit", ""
         wqp = stage.wqp
-        X = (wqp.Sx @ z + wqp.Su @ theta[s.n + (L + 1) * s.p:]).reshape(L + 1, s.n)
-        Vres = theta[s.n:s.n + (L + 1) * s.p].reshape(L + 1, s.p) - X @ s.C.T
+        X = (wqp.Sx @ z + wqp.Su @ theta[n + (L + 1) * p:]).reshape(L + 1, n)
+        Vres = theta[n:n + (L + 1) * p].reshape(L + 1, p) - X @ s.C.T
         if L >= 1:
             self._next_start = X[1].copy()
         self._x_hist.append(X[-1].copy())
         del self._x_hist[:-(self.N + 2)]
         P_now = self._ss.P_filt if self.steady_weights and self.T > self.N else self._P_filt[-1]
-        return MHEResult(self.T, X[-1].copy(), X, z[s.n:].reshape(L, s.q), Vres,
+        return MHEResult(self.T, X[-1].copy(), X, z[n:].reshape(L, q), Vres,
                          P_now.copy(), np.array(P, copy=True), status, method,
                          reason, time.perf_counter() - t0, outside)
 
     def _ingest(self, y, u_prev, u_meas):
         """Advance T, buffer y(T) - D u and u(T-1), run the Riccati recursion; return
         (L, theta, arrival P, smoothed?) of the new window."""
-        s = self.system
+        _, m, _, p = self._dims
         self.T += 1
-        u_prev = np.zeros(s.m) if u_prev is None else np.asarray(u_prev, float).reshape(s.m)
-        u_meas = u_prev if u_meas is None else np.asarray(u_meas, float).reshape(s.m)
+        u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, float).reshape(m)
         if self.T > 0:
             self._U.append(u_prev)
-        self._Y.append(np.asarray(y, dtype=float).reshape(s.p) - s.D @ u_meas)
+        if self._feedthrough:
+            u_meas = u_prev if u_meas is None else np.asarray(u_meas, float).reshape(m)
+            self._Y.append(np.asarray(y, dtype=float).reshape(p) - self.system.D @ u_meas)
+        else:   # a copy: the caller's array may change after the step
+            self._Y.append(np.array(y, dtype=float).reshape(p))
         self._advance_riccati()
         L = min(self.T, self.N)
         xbar, P, smoothed = self._prior()
