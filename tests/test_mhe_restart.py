@@ -82,3 +82,17 @@ def test_filtered_start_uses_p0_even_after_the_full_window_stage_was_built():
     for k in range(8):
         y, u = rng.normal(0.0, 0.5, 2), (rng.normal() if k else None)
         _same(plain.step(y, u), primed.step(y, u))
+
+
+def test_filtered_full_windows_are_weighted_by_the_steady_covariance_not_p0():
+    """With steady weights the full window's prior is weighted by the DARE's P(k|k-1) (the
+    reported arrival_P), whatever P0 weighted the start: x(T|T) = K theta of the steady law."""
+    rng = np.random.default_rng(8)    # seed recorded here
+    s = _system()
+    est = MovingHorizonEstimator(s, 4, np.zeros(2), np.diag([5.0, 3.0]), arrival="filtered")
+    K, _ = MovingHorizonEstimator(s, 4, np.zeros(2), arrival="filtered").unconstrained_law()
+    for k in range(12):
+        res = est.step(rng.normal(0.0, 0.5, 2), rng.normal() if k else None)
+        if res.T > est.N:
+            assert np.allclose(res.arrival_P, est._ss.P_pred, atol=0)
+            assert np.allclose(res.x, K @ est.last_theta, rtol=0, atol=1e-12)
