@@ -30,7 +30,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import (Attachment, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
                           Metadata, Schema)
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
@@ -292,18 +292,92 @@ class FlightLogReader:
                 if skipped is not None and not channels.keys() & index.message_index_offsets.keys():
                     position += skipped
                     continue
-                f.seek(index.chunk_start_offset + 1 + 8)   # opcode and record length
-                try:
-                    records = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
-                except _DAMAGE as exc:
-                    raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
-                                       f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
-                for record in records:
-                    if isinstance(record, Message):
-                        if record.channel_id in channels:
-                            yield _log_message(record, channels[record.channel_id], summary.schemas,
-                                               position)
+                if skipped is not None and wanted is not None:
+                    yield from self._chunk_by_index(f, index, channels, position, skipped)
+                    position += skipped
+                    continue
+                for message in self._chunk_parsed(f, index, channels, position):
+                    if message is None:
                         position += 1
+                    else:
+                        position = message.sequence + 1
+                        yield message
+
+    def _chunk_records(self, f, index: ChunkIndex) -> list:
+        """Every record of the chunk of ``index``, its CRC checked."""
+        f.seek(index.chunk_start_offset + 1 + 8)   # opcode and record length
+        try:
+            return breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+        except _DAMAGE as exc:
+            raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
+                               f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
+
+    def _chunk_by_index(self, f, index: ChunkIndex, channels: dict[int, Channel],
+                        first: int, count: int) -> Iterator[LogMessage]:
+        """The messages of ``channels`` in the chunk of ``index`` (whose first message is the
+        file's ``first``), read at the offsets its message indexes give: the chunk is
+        decompressed and CRC-checked whole, but only the wanted messages are parsed (a flight's
+        metrics want a quarter of them). Falls back to parsing every record when the indexes
+        do not match the chunk (not ``count`` messages, an offset not at such a message)."""
+        try:
+            offsets = self._message_index(f, index)
+            f.seek(index.chunk_start_offset + 1 + 8)
+            stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(f)), validate_crc=True)
+            data = stream.read(size)
+        except _DAMAGE as exc:
+            raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
+                               f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
+        every = sorted(o for offs in offsets.values() for o in offs)
+        if len(every) != count:
+            yield from filter(None, self._chunk_parsed(f, index, channels, first))
+            return
+        rank = {o: k for k, o in enumerate(every)}
+        wanted = sorted((o, cid) for cid in channels.keys() & offsets.keys() for o in offsets[cid])
+        out = []
+        for offset, cid in wanted:
+            if offset + _MESSAGE_HEAD > len(data) or data[offset] != _OP_MESSAGE:
+                break
+            length, channel_id, _, log_time, publish_time = _MESSAGE.unpack_from(data, offset + 1)
+            end = offset + 9 + length
+            if channel_id != cid or end > len(data) or length < _MESSAGE_HEAD - 9:
+                break
+            channel = channels[cid]
+            out.append(LogMessage(topic=channel.topic, log_time_ns=log_time,
+                                  publish_time_ns=publish_time, sequence=first + rank[offset],
+                                  data=data[offset + _MESSAGE_HEAD:end], channel=channel,
+                                  schema=self._summary.schemas.get(channel.schema_id)))
+        else:
+            yield from out
+            return
+        yield from filter(None, self._chunk_parsed(f, index, channels, first))  # no match
+
+    def _chunk_parsed(self, f, index: ChunkIndex, channels: dict[int, Channel],
+                      first: int) -> Iterator[LogMessage | None]:
+        """Every message of the chunk of ``index`` in order, parsed from all its records:
+        a LogMessage for one of ``channels``, None for another (numbered from ``first``)."""
+        position = first
+        for record in self._chunk_records(f, index):
+            if isinstance(record, Message):
+                yield _log_message(record, channels[record.channel_id], self._summary.schemas,
+                                   position) if record.channel_id in channels else None
+                position += 1
+
+    @staticmethod
+    def _message_index(f, index: ChunkIndex) -> dict[int, list[int]]:
+        """channel id -> the offsets of its messages in the chunk's records (its message
+        index records, which follow the chunk)."""
+        f.seek(min(index.message_index_offsets.values()))
+        block = f.read(index.message_index_length)
+        offsets: dict[int, list[int]] = {}
+        i = 0
+        while i + 9 <= len(block):
+            opcode, length = block[i], _U64.unpack_from(block, i + 1)[0]
+            if opcode == _OP_MESSAGE_INDEX:
+                cid, n = _INDEX_HEAD.unpack_from(block, i + 9)
+                start = i + 9 + _INDEX_HEAD.size
+                offsets[cid] = [o for _, o in _ENTRY.iter_unpack(block[start:start + n])]
+            i += 9 + length
+        return offsets
 
     def _streamed_messages(self, wanted: set[str] | None) -> Iterator[LogMessage]:
         schemas: dict[int, Schema] = {}
@@ -354,6 +428,15 @@ def _log_message(record: Message, channel: Channel, schemas: dict[int, Schema],
                       publish_time_ns=record.publish_time, sequence=position,
                       data=record.data, channel=channel, schema=schemas.get(channel.schema_id))
 
+
+_OP_MESSAGE, _OP_MESSAGE_INDEX = 0x05, 0x07
+_U64 = struct.Struct("<Q")
+#: a Message record's opcode, length, channel id, sequence, log time, publish time
+_MESSAGE = struct.Struct("<QHIQQ")
+_MESSAGE_HEAD = 1 + _MESSAGE.size
+#: a MessageIndex record's channel id and entries' byte length; an entry: log time, offset
+_INDEX_HEAD = struct.Struct("<HI")
+_ENTRY = struct.Struct("<QQ")
 
 #: bytes of a MessageIndex record besides its entries: opcode, record length, channel id, the
 #: entries' byte length; each entry (log time, offset) is 16 bytes

@@ -101,6 +101,47 @@ def test_sequence_is_the_file_position_also_when_chunks_are_skipped(complete_log
     assert 0 < len(with_rare) < len(summary.chunk_indexes) / 2   # most chunks were skipped
 
 
+def test_some_topics_are_read_at_their_indexed_offsets_as_the_full_read_gives_them(complete_log,
+                                                                                   tmp_path):
+    """A read of some topics parses only their messages, at the offsets of the chunks' message
+    indexes (``FlightLogReader._chunk_by_index``): the same messages, times, positions and
+    bytes as the full read; a message index that points elsewhere falls back to parsing the
+    chunk (same answer), and a corrupt chunk is still an error naming it."""
+    path, _ = complete_log
+    topics = ["/mpc/output", "/mavlink/out/HIL_ACTUATOR_CONTROLS", "/mavlink/in/HIL_SENSOR"]
+
+    def picked(log):
+        return [(m.sequence, m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                for m in open_log(log).messages(topics)]
+    everything = {m.sequence: (m.sequence, m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                  for m in open_log(path).messages()}
+    fast = picked(path)
+    assert len(fast) > 1000 and {t for _, t, *_ in fast} == set(topics)
+    assert fast == [everything[seq] for seq, *_ in fast]
+    assert [seq for seq, *_ in fast] == sorted(everything[seq][0] for seq, *_ in fast
+                                              if everything[seq][1] in topics)
+    assert len(fast) == sum(v[1] in topics for v in everything.values())
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    index = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[3]
+    cid = next(c for c, ch in summary.channels.items() if ch.topic == "/mpc/output")
+    data = bytearray(path.read_bytes())
+    first_entry = index.message_index_offsets[cid] + 1 + 8 + 2 + 4   # its first (time, offset)
+    data[first_entry + 8:first_entry + 16] = (1).to_bytes(8, "little")   # offset 1: no message
+    moved = tmp_path / "moved_index.mcap"
+    moved.write_bytes(bytes(data))
+    assert picked(moved) == fast
+
+    data = bytearray(path.read_bytes())
+    middle = index.chunk_start_offset + index.chunk_length // 2
+    data[middle:middle + 64] = bytes(64)
+    corrupt = tmp_path / "corrupt_chunk.mcap"
+    corrupt.write_bytes(bytes(data))
+    with pytest.raises(LogReadError, match=f"the chunk at byte {index.chunk_start_offset} is corrupt"):
+        picked(corrupt)
+
+
 def test_log_cut_at_60_percent_recovers_every_complete_chunk(complete_log, cut_log, tmp_path):
     path, _ = complete_log
     cut_path, expected = cut_log
