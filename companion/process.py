@@ -23,10 +23,13 @@ programs that start it (``mpflight fly``/``sitl``, tests).
 """
 from __future__ import annotations
 
+import contextlib
 import select
 import signal
+import socket
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,10 +82,41 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
     Each wait spins its first ``spin_s`` (:func:`contract.wait.wait_readable`: in lockstep the
     bridge's next frame usually comes within it)."""
     stop = stop if stop is not None else []
-    endpoints = {"bridge": bridge_ep, "gcs": gcs_ep}
     poller = select.poll()
     for ep in (bridge_ep, gcs_ep):
         poller.register(ep.fileno(), select.POLLIN)
+    with _signal_wakeup(poller) as wake:
+        return _serve(core, bridge_ep, gcs_ep, log, duration_s, stop, bridge_timeout_s, spin_s,
+                      poller, wake)
+
+
+@contextlib.contextmanager
+def _signal_wakeup(poller: select.poll) -> Iterator[socket.socket | None]:
+    """A socket the poller watches that a signal makes readable (``signal.set_wakeup_fd``), so
+    SIGTERM ends the loop at once instead of after its poll timeout; None (no wake-ups) outside
+    the main thread, where Python refuses it."""
+    wake_r, wake_w = socket.socketpair()
+    for sock in (wake_r, wake_w):
+        sock.setblocking(False)
+    try:
+        old = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
+    except ValueError:
+        wake_r.close(), wake_w.close()
+        yield None
+        return
+    poller.register(wake_r.fileno(), select.POLLIN)
+    try:
+        yield wake_r
+    finally:
+        signal.set_wakeup_fd(old)
+        poller.unregister(wake_r.fileno())
+        wake_r.close(), wake_w.close()
+
+
+def _serve(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any, duration_s: float | None,
+           stop: list, bridge_timeout_s: float, spin_s: float, poller: select.poll,
+           wake: socket.socket | None) -> ProcessResult:
+    endpoints = {"bridge": bridge_ep, "gcs": gcs_ep}
     drain = getattr(log, "drain", None)
     inbound = outbound = 0
     wall0 = time.perf_counter()
@@ -94,6 +128,9 @@ def run_loop(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any = None,
         except InterruptedError:
             continue
         fds = {fd for fd, _ in events}
+        if wake is not None and wake.fileno() in fds:
+            with contextlib.suppress(BlockingIOError):
+                wake.recv(64)      # a signal: its handler has run, the loop condition decides
         ready = [ep for ep in (bridge_ep, gcs_ep) if ep.fileno() in fds]   # bridge first
         if bridge_ep not in ready:    # frames waiting: the bridge is there (we were slow)
             for to, frame in watch.poll(time.monotonic()):
