@@ -15,7 +15,10 @@ rounds, the timer's cost subtracted from every figure, median and p99 over round
 * ``expl``: the explicit law as a control loop calls it, ``Solution.hinted(method)(theta, hint)``
   with the previous call's region as hint (``RegionWalk.law``: the hint region's facet test,
   the walk across facets on a miss, the full search when the walk finds no region; the
-  autopilot's ``Axis.evaluate`` with the table, the others with the tree); region and full z.
+  autopilot's QPs with the table, the others with the tree); region and full z. (The
+  autopilot itself calls the walk's float-list variant, ``Axis.evaluate`` =
+  ``RegionWalk.lists``, which gives its float pipeline z as a list in fewer numpy calls: cheaper
+  with a flight's cold caches, docs/autopilot.md, and 0.4-0.7 us dearer in this warm loop.)
 * ``daqp``: :class:`benchmarks.online_timing.DaqpWarm`, daqp's ``Model`` set up once and
   warm-started from the previous call's working set, the linear cost and bounds formed by one
   stacked product (the cheapest honest daqp call found: the figure the ratios use).
@@ -114,7 +117,8 @@ def problems(args):
     thetas, _ = _autopilot_parameters(ap, args.quick, args.seed)
     for axis in ("lon", "lat"):
         ax = getattr(ap, axis)
-        yield f"autopilot {axis}", ax.solution, ax.evaluate, ax.mpc.to_mpqp(), thetas[axis]
+        yield (f"autopilot {axis}", ax.solution, ax.solution.hinted("table"), ax.mpc.to_mpqp(),
+               thetas[axis])
 
 
 def warm_error(problem, thetas: np.ndarray) -> float:
