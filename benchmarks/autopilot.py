@@ -51,18 +51,20 @@ class OsqpQP:
 
 def solver_times(ap: Autopilot, thetas: np.ndarray, axis: str, solvers: dict | None = None
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Seconds per parameter: the explicit law as the autopilot calls it (``Axis.evaluate``: the
-    walk from the previous region, the table scan when it finds none; NaN where outside) and each online solver (name -> ``solve(theta)``;
+    """Seconds per parameter: the axis's explicit law from the previous region
+    (``Solution.hinted("table")``: the walk from it, the table scan when it finds none; NaN where
+    outside; the autopilot calls its float-list variant ``Axis.evaluate``, the same regions and
+    z) and each online solver (name -> ``solve(theta)``;
     default the piqp twin), interleaved so that all see the same machine load. Returns
     (times, answers): name -> seconds (n,), and solver name -> z (n, nz), NaN rows where None."""
     ax = getattr(ap, axis)
     solvers = solvers or {"piqp": OnlineMPC(ax.mpc).solve}
     out = {"explicit": np.empty(len(thetas))} | {k: np.empty(len(thetas)) for k in solvers}
     answers = {k: np.full((len(thetas), ax.mpc.to_mpqp().Q.shape[0]), np.nan) for k in solvers}
-    hint = -1
+    law, hint = ax.solution.hinted("table"), -1
     for i, theta in enumerate(thetas):
         t0 = time.perf_counter()
-        _, region = ax.evaluate(theta, hint)
+        _, region = law(theta, hint)
         out["explicit"][i] = time.perf_counter() - t0 if region >= 0 else np.nan
         hint = region
         for name, solve in solvers.items():

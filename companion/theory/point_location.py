@@ -426,39 +426,63 @@ class RegionWalk:
     def _stacked(self, fallback: Callable[[np.ndarray], tuple] | None = None,
                  as_list: bool = False) -> Callable[[np.ndarray, int], tuple]:
         """:meth:`evaluate` for ``fallback`` (default this walk's), z as an array or (``as_list``)
-        a float list: a closure over local names (no attribute look-ups)."""
+        a float list: a closure over local names (no attribute look-ups). The array version
+        has the hint's test written out, so that a hit calls nothing and sets up no loop (the
+        explicit law's hot path: benchmarks/explicit_speed.py)."""
         data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
         fallback = fallback or self.fallback
+        if as_list:
+            return self._listed_walk(fallback)
 
-        def visit(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
-            """(z, r) when theta is in region r, else (None, the neighbour to walk to)."""
-            M, c, m, nb, apart = data[r]
+        def walk(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
+            for _ in range(steps - 1):
+                if r < 0:
+                    break
+                M, c, m, nb, apart = data[r]
+                v = M.dot(theta) - c
+                i = v[:m].argmax()
+                if v[i] <= tol:
+                    return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
+                r = nb[i]
+            return fallback(theta)
+
+        def evaluate(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
+            """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
+            ``theta``: a float ndarray (d,). One product per region visited."""
+            if not 0 <= hint < n:
+                return fallback(theta)
+            M, c, m, nb, apart = data[hint]
             v = M.dot(theta) - c
             i = v[:m].argmax()
             if v[i] <= tol:
-                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), r
-            return None, nb[i]
+                return (v[m:] if apart is None else apart[0].dot(theta) + apart[1]), hint
+            return walk(theta, nb[i])
+        return evaluate
 
-        def visit_list(theta: np.ndarray, r: int) -> tuple[list[float] | None, int]:
+    def _listed_walk(self, fallback: Callable[[np.ndarray], tuple]
+                     ) -> Callable[[np.ndarray, int], tuple]:
+        """The walk of :meth:`_stacked` answering z as a float list: the residuals go to
+        Python in one ``tolist`` and their maximum is taken there (the first of the largest,
+        as ``argmax``), the same regions and z values."""
+        data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
+
+        def visit(theta: np.ndarray, r: int) -> tuple[list[float] | None, int]:
+            """(z, r) when theta is in region r, else (None, the neighbour to walk to)."""
             M, c, m, nb, apart = data[r]
             v = (M.dot(theta) - c).tolist()
             head = v[:m]
-            top = max(head)                 # argmax: the first of the largest, as list.index
+            top = max(head)
             if top <= tol:
                 return (v[m:] if apart is None else
                         (apart[0].dot(theta) + apart[1]).tolist()), r
             return None, nb[head.index(top)]
 
-        step = visit_list if as_list else visit
-
-        def evaluate(theta: np.ndarray, hint: int) -> tuple[np.ndarray | None, int]:
-            """(z, region) found by walking from region ``hint``, else ``fallback(theta)``.
-            ``theta``: a float ndarray (d,). One product per region visited."""
+        def evaluate(theta: np.ndarray, hint: int) -> tuple[list[float] | None, int]:
             r = hint if 0 <= hint < n else OUTSIDE
             for _ in range(steps):
                 if r < 0:
                     break
-                z, r_next = step(theta, r)
+                z, r_next = visit(theta, r)
                 if z is not None:
                     return z, r
                 r = r_next
