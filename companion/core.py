@@ -1,7 +1,8 @@
 """The companion's deterministic core: every inbound MAVLink message -> the outbound messages.
 
-``Core.handle(raw, msg, peer)`` is the one entry point. It is called for every inbound frame,
-from the bridge (``peer="bridge"``) or a ground station (``peer="gcs"``), in arrival order, and
+``Core.handle(raw, msg, peer)`` is the entry point (``Core.answer`` then ``Core.complete``, and
+``Core.early_answer`` before a datagram's parse, for the process: below). It is called for every
+inbound frame, from the bridge (``peer="bridge"``) or a ground station (``peer="gcs"``), in arrival order, and
 returns ``[(peer, frame_bytes), ...]`` to send. Its behaviour depends only on the messages and
 on the simulation time carried by the bridge's HIL_SENSOR ``time_usec`` (never the wall clock),
 so a replay of the logged inbound frames (``/mavlink/in/raw``, in log order) reproduces every
@@ -44,7 +45,7 @@ from typing import Any, Protocol
 import numpy as np
 
 import contract.mavlink as contract
-from contract.framing import codec, split_plain_v2
+from contract.framing import codec, hil_sensor_frames
 from companion.flight.failsafe import LOST, RTL, GcsLossDetector
 from companion.flight.guidance import GuidanceOutput
 from companion.flight.mission_files import validate_mission
@@ -66,8 +67,6 @@ MAX_SIM_US = 10**15
 #: bytes and message object of pymavlink's encode + pack (tests/test_framing.py)
 _ANSWER = codec(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
 _SENSOR = codec(M.MAVLINK_MSG_ID_HIL_SENSOR)
-_SENSOR_ID = (M.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF, M.MAVLINK_MSG_ID_HIL_SENSOR >> 8 & 0xFF,
-              M.MAVLINK_MSG_ID_HIL_SENSOR >> 16)
 _ANSWER_STRUCT = M.MAVLink_hil_actuator_controls_message.unpacker
 _UNUSED_CONTROLS = [0.0] * 12
 _BRIDGE_COMPONENTS = (contract.COMP_SENSORS, contract.COMP_TRUTH)
@@ -168,9 +167,10 @@ class Core:
 
     def early_answer(self, datagram: bytes) -> bytes | None:
         """The answer to the new frame that closes a bridge ``datagram``, before the datagram
-        is parsed, when it is certain: its last MAVLink frame is a plain HIL_SENSOR from the
-        bridge's sensors component with a good CRC and a plausible time later than the last
-        frame's, no control step is due at that time, and the companion may answer. The
+        is parsed, when it is certain: the datagram is plain MAVLink 2 frames of which only the
+        last is a HIL_SENSOR, from the bridge's sensors component, with a good CRC and a
+        plausible time later than the last frame's, no control step is due at that time, and
+        the companion may answer. The
         other messages of a frame (GPS, ATTITUDE, telemetry, truth) change nothing the answer
         depends on (the held command, the armed flag, whether to answer). The caller sends
         it, then hands the datagram's messages to :meth:`answer` as usual, which logs that
@@ -179,12 +179,11 @@ class Core:
         if self._early is not None or self._deferred is not None or not self._may_answer() \
                 or not self.meas.ready:
             return None
-        frames = split_plain_v2(datagram)
-        if not frames:
-            return None
-        last = frames[-1]
-        if (last[7], last[8], last[9]) != _SENSOR_ID or last[5] != contract.SYSTEM_ID \
-                or last[6] != contract.COMP_SENSORS:
+        sensors = hil_sensor_frames(datagram)
+        if not sensors or len(sensors) != 1 or not datagram.endswith(sensors[0]):
+            return None                     # one frame per datagram, HIL_SENSOR closing it
+        last = sensors[0]
+        if last[5] != contract.SYSTEM_ID or last[6] != contract.COMP_SENSORS:
             return None
         values = _SENSOR.unpack(last)
         if values is None:
@@ -280,25 +279,25 @@ class Core:
 
     def complete(self) -> Outbound:
         """The rest of a new frame :meth:`answer` answered (nothing otherwise): the GCS
-        streams due, after the wind estimator's ``on_frame`` when the command was held.
-        Implausible sensor values are counted as in :meth:`answer` (the frame is answered
-        already)."""
+        streams due, after the wind estimator's ``on_frame`` when the command was held."""
         if self._deferred is None:
             return []
         (t_us, feed_wind), self._deferred = self._deferred, None
         if feed_wind:
-            try:
-                self._feed_wind()
-            except (ArithmeticError, ValueError) as exc:
-                self._count_bad_values(exc)
+            self._feed_wind()
         return self._after_answer(t_us)
 
     def _feed_wind(self) -> None:
         """The frame's measurements (and the kinds that arrived since the last) to the wind
-        estimator."""
-        if self.wind is not None:
-            self.wind.on_frame(self.meas, frozenset(self._kinds))
+        estimator. Implausible values it cannot take are counted (``bridge_bad_values``), and
+        the frame is answered all the same, held or a control frame."""
+        kinds = frozenset(self._kinds)
         self._kinds.clear()
+        if self.wind is not None:
+            try:
+                self.wind.on_frame(self.meas, kinds)
+            except (ArithmeticError, ValueError) as exc:
+                self._count_bad_values(exc)
 
     def _may_answer(self) -> bool:
         if self._answer_when_ready and not self.meas.ready:

@@ -309,8 +309,11 @@ class FlightLogReader:
         try:
             return breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
         except _DAMAGE as exc:
-            raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
-                               f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
+            raise self._corrupt(index, exc) from None
+
+    def _corrupt(self, index: ChunkIndex, exc: Exception) -> LogReadError:
+        return LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
+                            f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it")
 
     def _chunk_by_index(self, f, index: ChunkIndex, channels: dict[int, Channel],
                         first: int, count: int) -> Iterator[LogMessage]:
@@ -325,8 +328,7 @@ class FlightLogReader:
             stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(f)), validate_crc=True)
             data = stream.read(size)
         except _DAMAGE as exc:
-            raise LogReadError(f"{self.path}: the chunk at byte {index.chunk_start_offset} is "
-                               f"corrupt ({exc}); 'mpflight log recover' keeps what precedes it") from None
+            raise self._corrupt(index, exc) from None
         every = sorted(o for offs in offsets.values() for o in offs)
         if len(every) != count:
             yield from filter(None, self._chunk_parsed(f, index, channels, first))
@@ -440,8 +442,8 @@ _ENTRY = struct.Struct("<QQ")
 
 #: bytes of a MessageIndex record besides its entries: opcode, record length, channel id, the
 #: entries' byte length; each entry (log time, offset) is 16 bytes
-_MESSAGE_INDEX_OVERHEAD = 1 + 8 + 2 + 4
-_MESSAGE_INDEX_ENTRY = 16
+_MESSAGE_INDEX_OVERHEAD = 1 + 8 + _INDEX_HEAD.size
+_MESSAGE_INDEX_ENTRY = _ENTRY.size
 
 
 def _indexed_count(index: ChunkIndex) -> int | None:

@@ -144,8 +144,10 @@ def _serve(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any, duration_s: float |
         for ep in ready:
             from_bridge = ep is bridge_ep
             peer = "bridge" if from_bridge else "gcs"
-            for data, addr in ep.read():
-                early = core.early_answer(data) if from_bridge else None
+            # what is waiting now (a flood is drained from the socket at once), no more: the
+            # GCS and the stop are looked at between turns
+            for data, addr in list(ep.read()):
+                early = core.early_answer(data) if from_bridge and ep.knows(addr) else None
                 if early is not None:           # sent before the datagram is even parsed
                     ep.send(early)
                     outbound += 1
@@ -157,9 +159,11 @@ def _serve(core: Any, bridge_ep: Any, gcs_ep: Any, log: Any, duration_s: float |
                             endpoints[to].send(frame)
                             outbound += 1
                     for to, frame in core.answer(received.raw, msg, peer):
-                        if frame is not early:
-                            endpoints[to].send(frame)
-                            outbound += 1
+                        if frame is early:      # sent already (once: a re-send goes again)
+                            early = None
+                            continue
+                        endpoints[to].send(frame)
+                        outbound += 1
                     for to, frame in core.complete():    # the bridge is stepping meanwhile
                         endpoints[to].send(frame)
                         outbound += 1

@@ -29,7 +29,7 @@ import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["split_plain_v2", "decode_frames_v2", "decode_plain_v2", "frame_crc",
+__all__ = ["split_plain_v2", "hil_sensor_frames", "decode_frames_v2", "decode_plain_v2", "frame_crc",
            "PlainV2Codec", "codec"]
 
 #: MAVLink 2 frame: 10 header bytes, payload, 2 CRC bytes (no signature)
@@ -57,6 +57,20 @@ def split_plain_v2(data: bytes) -> list[bytes] | None:
         frames.append(data[i:end])
         i = end
     return frames
+
+
+_HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+
+
+def hil_sensor_frames(data: bytes) -> list[bytes] | None:
+    """The HIL_SENSOR frames of a datagram of plain MAVLink 2 frames (the others skipped by
+    their id bytes, not decoded), or None if the datagram is not exactly such a sequence
+    (:func:`split_plain_v2`). The lockstep's quick look at a frame: the lean client's and the
+    companion's early answer."""
+    frames = split_plain_v2(data)
+    if frames is None:
+        return None
+    return [f for f in frames if f[7] == _HIL_SENSOR_ID and not f[8] and not f[9]]
 
 
 def _field_values(cls: type) -> Callable[[tuple], tuple | list]:

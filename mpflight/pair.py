@@ -9,6 +9,7 @@ SIGKILL after a grace period), which ``with Pair(...)`` calls on any exit, Ctrl-
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -178,8 +179,12 @@ def _bridge_started(child: Child) -> bool | None:
     return True if any(BRIDGE_STARTED.search(line) for line in list(child.stderr)) else None
 
 
+#: how the bridge's last stderr line starts (``sim_bridge.cli``: its counters at exit)
+BRIDGE_COUNTERS = "mpflight sim: counters "
+
+
 def _counters_line(child: Child) -> bool | None:
-    return True if any("counters" in line for line in list(child.stderr)) else None
+    return True if any(line.startswith(BRIDGE_COUNTERS) for line in list(child.stderr)) else None
 
 
 def _watch(child: Child, found, timeout_s: float, watch: tuple[Child, ...] = ()):
@@ -256,9 +261,11 @@ class Pair:
         stdin = self.bridge.proc.stdin
         try:
             stdin.write(f"127.0.0.1:{port}\n")
-            stdin.close()
         except BrokenPipeError:
             pass
+        finally:
+            with contextlib.suppress(BrokenPipeError):
+                stdin.close()
 
     def kill_companion(self) -> None:
         """SIGKILL the companion (no clean-up: its log is left unfinished, its state file as it
@@ -305,8 +312,8 @@ class Pair:
     def bridge_counters(self) -> dict[str, int]:
         """The counters the bridge printed at exit (``mpflight sim: counters k=v ...``)."""
         for line in reversed(self.bridge.stderr if self.bridge else []):
-            if "counters" in line:
-                return {k: int(v) for k, v in (kv.split("=") for kv in line.split("counters", 1)[1].split())}
+            if line.startswith(BRIDGE_COUNTERS):
+                return {k: int(v) for k, v in (kv.split("=") for kv in line[len(BRIDGE_COUNTERS):].split())}
         return {}
 
     def __enter__(self) -> "Pair":

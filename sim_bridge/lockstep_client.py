@@ -22,7 +22,7 @@ from collections import defaultdict
 from typing import Callable, NamedTuple, Sequence
 
 import contract.mavlink as contract
-from contract.framing import codec, split_plain_v2
+from contract.framing import codec, hil_sensor_frames
 from contract.wait import DEFAULT_SPIN_S, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_bridge.mavlink_io import encode_values
@@ -32,16 +32,6 @@ __all__ = ["LockstepClient", "hil_sensor_frames"]
 _HIL_SENSOR_ID = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
 _HIL_SENSOR = codec(_HIL_SENSOR_ID)
 _ACTUATORS = mavlink2.MAVLink_hil_actuator_controls_message
-
-
-def hil_sensor_frames(data: bytes) -> list[bytes] | None:
-    """The HIL_SENSOR frames of a datagram of plain MAVLink 2 frames (the others skipped by
-    their id bytes, not decoded), or None if the datagram is not exactly such a sequence
-    (:func:`contract.framing.split_plain_v2`)."""
-    frames = split_plain_v2(data)
-    if frames is None:
-        return None
-    return [f for f in frames if f[7] == _HIL_SENSOR_ID and not f[8] and not f[9]]
 
 
 class SensorStamp(NamedTuple):

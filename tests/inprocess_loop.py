@@ -64,12 +64,16 @@ def run_frames(core, fdm, encoder, link, frames: int, *, first: int = 0,
             answers += core.handle(raw, msg, "bridge")
         early = core.early_answer(link.datagram)       # as the companion process does
         c_answer = time.process_time()
-        if early is not None:
+        answered_early = early is not None
+        if answered_early:
             answers.append(("bridge", early))
         for received in to_core.parse(link.datagram):
-            answers += [a for a in core.answer(received.raw, received.msg, "bridge")
-                        if a[1] is not early]
-            if early is None:
+            for a in core.answer(received.raw, received.msg, "bridge"):
+                if a[1] is early:
+                    early = None        # sent already (once, as the companion process does)
+                else:
+                    answers.append(a)
+            if not answered_early:
                 c_answer = time.process_time()            # (HIL_SENSOR is last)
             answers += core.complete()
         if after_answer is not None:

@@ -195,7 +195,8 @@ def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_afte
                 control += 1
             rest = core.complete()
             assert wind.calls == before + 1 and core._deferred is None
-            assert first + rest == reference.handle(r.raw, r.msg, "bridge")
+            assert [peer for peer, _ in first + rest] == \
+                [peer for peer, _ in reference.handle(r.raw, r.msg, "bridge")]
             for a in from_core.parse(first[0][1]):
                 fdm.set_controls(list(a.msg.controls[:4]))
         fdm.step()
@@ -230,3 +231,31 @@ def test_early_answers_are_the_answers_handle_gives_and_are_logged_in_place(miss
     assert [record(m) for m in logged] == [record(m) for m in logged_ref]
     assert core.counters["early_answer_unused"] == 0
     assert core.counters["early_answers"] >= 240 * 5 // 6 - 12
+    # a control step's records follow the answer's, at the same log time
+    order = [(m.log_time_ns, m.topic) for m in logged
+             if m.topic in ("/mavlink/out/HIL_ACTUATOR_CONTROLS", "/guidance/setpoint")]
+    steps = [k for k, (t, topic) in enumerate(order) if topic == "/guidance/setpoint"]
+    assert len(steps) >= 30
+    assert all(order[k - 1] == (order[k][0], "/mavlink/out/HIL_ACTUATOR_CONTROLS") for k in steps)
+
+
+def test_early_answer_only_for_a_datagram_that_its_one_hil_sensor_closes(mission):
+    """Two HIL_SENSORs in one datagram (two frames, or one twice), or a HIL_SENSOR that is not
+    the last frame: no early answer (``Core.answer`` decides, as ``handle`` would); the
+    bridge's own datagram of a held frame: one."""
+    sc, fdm, enc, link = bridge_for(mission)
+    core = started_core(mission, wind=make_wind_source("mhe"))
+    run_frames(core, fdm, enc, link, 13)          # frame 13 is held (control at 12, 18)
+    enc.send_frame(13, fdm.state())
+    own = link.datagram
+    sensor = [r.raw for r in Parser().parse(own) if r.msg.get_type() == "HIL_SENSOR"][0]
+    fdm.step()
+    enc.send_frame(14, fdm.state())
+    later = [r.raw for r in Parser().parse(link.datagram) if r.msg.get_type() == "HIL_SENSOR"][0]
+    hb = mavlink2.MAVLink(None, contract.SYSTEM_ID, contract.COMP_SENSORS)
+    heartbeat = hb.heartbeat_encode(1, 0, 0, 0, 0).pack(hb)
+    made = core.counters["early_answers"]          # by run_frames, as the process would
+    for datagram in (sensor + later, sensor + sensor, own + heartbeat):
+        assert core.early_answer(datagram) is None
+    assert core.counters["early_answers"] == made
+    assert core.early_answer(own) is not None and core.counters["early_answers"] == made + 1

@@ -155,7 +155,8 @@ def test_only_the_gcs_with_the_key_commands_the_vehicle(sitl, tmp_path):
         results[name] = _try_everything(gcs)
     keyed.pair.stop()
     companion = keyed.pair.companion
-    out = companion.proc.stdout.read()
+    out = "".join(companion.stdout)
+    assert "READY" in out      # the companion's stdout was read (where a key must not appear)
     err = "".join(companion.stderr) + "".join(keyed.pair.bridge.stderr)
     for name in ("no key", "wrong key"):
         r = results[name]

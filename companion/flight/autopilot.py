@@ -147,6 +147,14 @@ class AxisResult:
     solve_time_s: float
     theta: np.ndarray
 
+    @staticmethod
+    def of(theta: list[float], solved: tuple) -> "AxisResult":
+        """The result of :meth:`Axis.solve`'s tuple ``solved`` at parameter ``theta``."""
+        u, region, infeasible, slack, clipped, seconds = solved
+        return AxisResult(u=np.array(u), region=region, fallback=region < 0,
+                          infeasible=infeasible, slack=slack, clipped=clipped,
+                          solve_time_s=seconds, theta=np.array(theta))
+
 
 @dataclass
 class Command:
@@ -331,16 +339,6 @@ class Axis:
         self.retuned = None if weights is None else (OnlineMPC(build()), weights)
         self._hint = -1
         return True
-
-    def step(self, theta: np.ndarray) -> AxisResult:
-        """One step at the parameter theta = [x; d] (float array, kept by the result): x the MPC
-        state (deviations), d its disturbance parameters. Returns absolute inputs
-        (:meth:`solve` wrapped in an :class:`AxisResult`)."""
-        theta = np.asarray(theta, dtype=float)
-        u, region, infeasible, slack, clipped, seconds = self.solve(theta.tolist())
-        return AxisResult(u=np.array(u), region=region, fallback=region < 0,
-                          infeasible=infeasible, slack=slack, clipped=clipped,
-                          solve_time_s=seconds, theta=theta)
 
     def solve(self, theta: list[float]) -> tuple[list[float], int, bool, float, bool, float]:
         """:meth:`step` on a float list, without the result object, the control step's call:
@@ -545,9 +543,7 @@ class Autopilot:
         wind = None if wind_body is None else \
             np.asarray(wind_body, dtype=float).reshape(3).tolist()
         lon_theta, lat_theta, lon, lat = self._solve(x, ref, wind, airspeed)
-        axes = [AxisResult(u=np.array(r[0]), region=r[1], fallback=r[1] < 0, infeasible=r[2],
-                           slack=r[3], clipped=r[4], solve_time_s=r[5], theta=np.array(theta))
-                for theta, r in ((lon_theta, lon), (lat_theta, lat))]
+        axes = [AxisResult.of(theta, r) for theta, r in ((lon_theta, lon), (lat_theta, lat))]
         inputs = dict(zip(LON_INPUTS, lon[0])) | dict(zip(LAT_INPUTS, lat[0]))
         return Command(controls=self.to_contract(inputs), inputs=inputs, lon=axes[0], lat=axes[1],
                        bank_ref=lat_theta[-1])

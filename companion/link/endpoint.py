@@ -162,6 +162,10 @@ class UdpEndpoint:
         self.learned.append(addr)
         self._remotes = self._all_remotes()
 
+    def knows(self, addr: Address) -> bool:
+        """Whether :meth:`send` sends to ``addr`` already."""
+        return addr in self._remotes
+
     @property
     def address(self) -> Address:
         return self.sock.getsockname()
@@ -175,7 +179,7 @@ class UdpEndpoint:
 
     def read(self, max_datagrams: int = 1024) -> Iterator[tuple[bytes, Address]]:
         """The datagrams waiting (without blocking), not decoded yet (:meth:`decode` them),
-        each as soon as it is read."""
+        each yielded as soon as it is read."""
         for _ in range(max_datagrams):
             try:
                 yield self.sock.recvfrom(MAX_DATAGRAM)

@@ -125,10 +125,7 @@ class GcsLink:
 
     def tick(self, now_us: int) -> list[Message]:
         """Periodic streams and protocol timeouts/retries due at simulation time ``now_us``."""
-        missions = self.missions
-        if missions.upload is None and missions.download is None:   # no transfer: no timeouts
-            return self.vehicle.tick(now_us)
-        return missions.tick(now_us) + self.vehicle.tick(now_us)
+        return self.missions.tick(now_us) + self.vehicle.tick(now_us)
 
     def encode(self, msgs: Iterable[Message]) -> list[bytes]:
         """Pack messages in order with the vehicle's identity and sequence numbers."""

@@ -266,8 +266,10 @@ class MissionServer:
 
     def tick(self, now_us: int) -> list[Message]:
         """Protocol timeouts and retries, driven by simulation time."""
-        out: list[Message] = []
         up = self.upload
+        if up is None and self.download is None:    # no transfer: nothing can time out
+            return []
+        out: list[Message] = []
         if up is not None:
             if now_us - up.last_activity_us >= PROTOCOL_TIMEOUT_US:
                 self.upload = None

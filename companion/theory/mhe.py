@@ -524,6 +524,9 @@ class MovingHorizonEstimator:
         self.P0 = np.asarray(P0, dtype=float)
         key = self.P0.tobytes()
         start = self._starts.pop(key, None)
+        if start is not None:   # its matrices are P0's; a piqp solver's warm state is not fresh
+            for stage in start.stages.values():
+                stage._piqp = None
         self._starts[key] = self._start = start or _StartPrior()
         if len(self._starts) > _START_CACHE:
             self._starts.popitem(last=False)

@@ -421,18 +421,14 @@ class RegionWalk:
         def listed(theta: np.ndarray) -> tuple[list[float] | None, int]:
             z, region = fallback(theta)
             return (None if z is None else np.asarray(z).tolist()), region
-        return self._stacked(listed, as_list=True)
+        return self._listed_walk(listed)
 
-    def _stacked(self, fallback: Callable[[np.ndarray], tuple] | None = None,
-                 as_list: bool = False) -> Callable[[np.ndarray, int], tuple]:
-        """:meth:`evaluate` for ``fallback`` (default this walk's), z as an array or (``as_list``)
-        a float list: a closure over local names (no attribute look-ups). The array version
-        has the hint's test written out, so that a hit calls nothing and sets up no loop (the
-        explicit law's hot path: benchmarks/explicit_speed.py)."""
-        data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
-        fallback = fallback or self.fallback
-        if as_list:
-            return self._listed_walk(fallback)
+    def _stacked(self) -> Callable[[np.ndarray, int], tuple]:
+        """:meth:`evaluate` for this walk's fallback: a closure over local names (no attribute
+        look-ups), the hint's test written out so that a hit calls nothing and sets up no loop
+        (the explicit law's hot path: benchmarks/explicit_speed.py)."""
+        data, tol, steps, n, fallback = (self._data, self.tol, self.max_steps, self.n_regions,
+                                         self.fallback)
 
         def walk(theta: np.ndarray, r: int) -> tuple[np.ndarray | None, int]:
             for _ in range(steps - 1):
@@ -461,7 +457,7 @@ class RegionWalk:
 
     def _listed_walk(self, fallback: Callable[[np.ndarray], tuple]
                      ) -> Callable[[np.ndarray, int], tuple]:
-        """The walk of :meth:`_stacked` answering z as a float list: the residuals go to
+        """The walk of :meth:`_stacked` answering z as a float list (``fallback``'s z too): the residuals go to
         Python in one ``tolist`` and their maximum is taken there (the first of the largest,
         as ``argmax``), the same regions and z values."""
         data, tol, steps, n = self._data, self.tol, self.max_steps, self.n_regions
