@@ -610,16 +610,15 @@ class FlightLog:
 
     def _mavlink_channel(self, direction: str, peer: str, msg: Any) -> tuple[Emit, _MavlinkType]:
         name = msg.msgname
+        topic = DECODED_TOPIC.format(direction=direction, name=name)
         mtype = self._mav_types.get(name)
         if mtype is None:
-            topic = DECODED_TOPIC.format(direction=direction, name=name)
             schema_id = self._schema_id(f"mavlink.{name}", mavlink_json_schema(type(msg)), topic)
             mtype = self._mav_types[name] = _MavlinkType(type(msg), schema_id)
         key = (direction, peer, name)
         channel = self._mav_channels.get(key)
         if channel is None:
-            channel = self._sink.channel(DECODED_TOPIC.format(direction=direction, name=name),
-                                         JSON_ENCODING, mtype.schema_id,
+            channel = self._sink.channel(topic, JSON_ENCODING, mtype.schema_id,
                                          {"direction": direction, "peer": peer})
             self._mav_channels[key] = channel
         return channel, mtype
@@ -659,17 +658,20 @@ class FlightLog:
             route = self._mavlink_route(direction, peer, msg, name)
         if type(raw) is not bytes:
             raw = bytes(raw)
-        write, count = route
+        self._write(route[0], raw, msg, time_ns, route[1])
+
+    def _write(self, write: Callable, a: Any, b: Any, time_ns: int, count: int) -> None:
+        """``write(a, b, time_ns)`` (``count`` MCAP messages) now, or queued when deferred."""
         self._sequence += count
         self._last_time_ns = time_ns
         if self._defer:
             pending = self._pending
-            pending.append((write, raw, msg, time_ns))
+            pending.append((write, a, b, time_ns))
             if len(pending) >= MAX_PENDING:
                 self.drain()
-            return
-        write(raw, msg, time_ns)
-        self._after_write()
+        else:
+            write(a, b, time_ns)
+            self._after_write()
 
     def _mavlink_route(self, direction: str, peer: str, msg: Any, name: str) -> _Route:
         """(writer, MCAP messages a call writes) of a message name on one link, registered on
@@ -711,16 +713,7 @@ class FlightLog:
                                         else infer_json_schema(payload), name)
             channel = self._sink.channel(name, JSON_ENCODING, schema_id, {})
             self._topic_channels[name] = channel
-        self._sequence += 1
-        self._last_time_ns = time_ns
-        if self._defer:
-            pending = self._pending
-            pending.append((_emit, channel, data, time_ns))
-            if len(pending) >= MAX_PENDING:
-                self.drain()
-        else:
-            channel(data, time_ns)
-            self._after_write()
+        self._write(_emit, channel, data, time_ns, 1)
 
     def truth(self, name: str, payload: Mapping[str, Any], time_ns: int, *,
               schema_name: str | None = None, schema: Mapping[str, Any] | None = None) -> None:

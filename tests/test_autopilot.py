@@ -395,7 +395,7 @@ def test_control_on_floats_is_bitwise_step(cache):
     and ``Autopilot.step`` (arrays in, ``Command`` out) are one computation: two autopilots fed
     the same draws (inside and outside the explicit boxes, NaN and infinite states and winds, no
     wind) give identical controls, records (but the solve times), counters and integrators."""
-    from companion.flight.state import state_and_wind, state_and_wind_floats
+    from companion.flight.state import state_and_wind_floats
     devnull = open("/dev/null", "w")
     floats, arrays = (Autopilot.load(cache=cache, log=devnull) for _ in range(2))
     rng = np.random.default_rng(64)                          # seed recorded here
@@ -408,9 +408,7 @@ def test_control_on_floats_is_bitwise_step(cache):
         if k % 97 == 0 and wind is not None:
             wind[rng.integers(3)] = rng.choice([np.nan, np.inf])
         x_list, w_list = state_and_wind_floats(vel, att, gyro, alt, wind)
-        x_arr, w_arr = state_and_wind(vel, att, gyro, alt, wind)
-        assert x_arr.tolist() == x_list and (w_arr is None) == (w_list is None)
-        assert w_list is None or np.array_equal(w_arr, w_list, equal_nan=True)
+        x_arr, w_arr = np.array(x_list), None if w_list is None else np.array(w_list)
         if k % 2:                                          # away from the measured states
             x_list = (trim + rng.uniform(-span, span)).tolist()
             x_arr = np.array(x_list)

@@ -4,7 +4,7 @@
 pitch, yaw, rad), the body rates (gyro p, q, r, rad/s) and the altitude (baro or GPS, m AMSL)
 to the 10-vector of the linear model's states in absolute SI units, in the model's order
 ``u, w, q, theta, h, v, p, r, phi, psi`` (``STATE_NAMES``): u, v, w are the BODY-axis velocities
-relative to the GROUND, as in ``contract/data/*.json``. ``state_and_wind`` does that and
+relative to the GROUND, as in ``contract/data/*.json``. ``state_and_wind_floats`` does that and
 rotates the wind estimate into body axes with the same rotation (the control step's call).
 """
 from __future__ import annotations
@@ -26,8 +26,9 @@ def _to_body(rows, x: float, y: float, z: float) -> list[float]:
 
 def state_and_wind_floats(vel_ned, attitude, gyro, altitude: float,
                           wind_ned=None) -> tuple[list[float], list[float] | None]:
-    """:func:`state_and_wind` as plain-float lists (the control step's call: the autopilot
-    works on floats), the rotation computed once."""
+    """(:func:`state_from_measurements`, :func:`wind_to_body` of ``wind_ned`` or None) as
+    plain-float lists (the control step's call: the autopilot works on floats), the rotation
+    computed once."""
     phi, theta, psi = attitude
     phi, theta, psi = float(phi), float(theta), float(psi)
     rows = dcm_rows(phi, theta, psi)
@@ -41,20 +42,12 @@ def state_and_wind_floats(vel_ned, attitude, gyro, altitude: float,
     return state, _to_body(rows, float(wn), float(we), float(wd))
 
 
-def state_and_wind(vel_ned, attitude, gyro, altitude: float,
-                   wind_ned=None) -> tuple[np.ndarray, np.ndarray | None]:
-    """(:func:`state_from_measurements`, :func:`wind_to_body` of ``wind_ned`` or None), the
-    rotation computed once."""
-    state, wind = state_and_wind_floats(vel_ned, attitude, gyro, altitude, wind_ned)
-    return np.array(state), None if wind is None else np.array(wind)
-
-
 def state_from_measurements(vel_ned, attitude, gyro, altitude: float) -> np.ndarray:
     """(10,) state [u, w, q, theta, h, v, p, r, phi, psi] in m/s, rad/s, rad, m.
 
     ``vel_ned``: ground velocity NED, m/s; ``attitude``: (roll, pitch, yaw) rad; ``gyro``:
     (p, q, r) body rates, rad/s; ``altitude``: m (AMSL, the same datum as the setpoints)."""
-    return state_and_wind(vel_ned, attitude, gyro, altitude)[0]
+    return np.array(state_and_wind_floats(vel_ned, attitude, gyro, altitude)[0])
 
 
 def wind_to_body(wind_ned, attitude) -> np.ndarray:
