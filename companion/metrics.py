@@ -190,27 +190,50 @@ def _mpc_counts(reader) -> dict[str, int]:
 
 
 def _violations(reader, truth: list) -> dict[str, int]:
-    wind = _read(reader, "/truth/wind")
-    wtimes = [t for t, _ in wind]
+    """Samples beyond each limit (module docstring), over every truth sample at once: the
+    relative wind (truth velocity minus the latest truth wind, NED) rotated into body axes by
+    the sample's quaternion gives alpha and sideslip; the quaternion's roll and pitch."""
     counts = {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0, "actuators": 0}
-    for t, st in truth:
-        dcm = _quat_to_dcm(st["q"])
-        i = _latest(wtimes, t)
-        w = np.asarray(wind[i][1]["wind_ned_mps"]) if i >= 0 else np.zeros(3)
-        u, v, wb = dcm.T @ (np.asarray(st["v_ned_mps"]) - w)
-        vt = math.sqrt(u * u + v * v + wb * wb)
-        alpha, beta = math.atan2(wb, u), math.asin(max(-1.0, min(1.0, v / max(vt, 1e-3))))
-        roll = math.atan2(dcm[2, 1], dcm[2, 2])
-        pitch = -math.asin(max(-1.0, min(1.0, dcm[2, 0])))
-        counts["alpha"] += not ALPHA_RANGE[0] <= alpha <= ALPHA_RANGE[1]
-        counts["sideslip"] += abs(beta) > BETA_MAX
-        counts["bank"] += abs(roll) > BANK_LIMIT + SOFT_TOLERANCE
-        counts["pitch"] += abs(pitch) > PITCH_LIMIT + SOFT_TOLERANCE
-    for _, c in _read(reader, "/mavlink/out/HIL_ACTUATOR_CONTROLS"):
-        ctl = c["controls"]
-        counts["actuators"] += any(x is None or abs(x) > 1.0 for x in ctl[:3]) or \
-            ctl[3] is None or not 0.0 <= ctl[3] <= 1.0
+    if truth:
+        alpha, beta, roll, pitch = _air_angles(truth, _read(reader, "/truth/wind"))
+        counts["alpha"] = int(np.count_nonzero(~((ALPHA_RANGE[0] <= alpha)
+                                                 & (alpha <= ALPHA_RANGE[1]))))
+        counts["sideslip"] = int(np.count_nonzero(np.abs(beta) > BETA_MAX))
+        counts["bank"] = int(np.count_nonzero(np.abs(roll) > BANK_LIMIT + SOFT_TOLERANCE))
+        counts["pitch"] = int(np.count_nonzero(np.abs(pitch) > PITCH_LIMIT + SOFT_TOLERANCE))
+    sent = _read(reader, "/mavlink/out/HIL_ACTUATOR_CONTROLS")
+    if sent:    # aileron, elevator, rudder in [-1, 1], throttle in [0, 1]; None (NaN) beyond
+        ctl = np.array([c["controls"][:4] for _, c in sent], dtype=float)
+        inside = (np.abs(ctl[:, :3]) <= 1.0).all(axis=1) & (0.0 <= ctl[:, 3]) & (ctl[:, 3] <= 1.0)
+        counts["actuators"] = int(np.count_nonzero(~inside))
     return counts
+
+
+def _air_angles(truth: list, wind: list) -> tuple[np.ndarray, ...]:
+    """(alpha, beta, roll, pitch) in rad of every ``/truth/state`` sample, the wind the latest
+    ``/truth/wind`` at or before it (zero before the first). Body axes from the body-to-NED
+    quaternion [w, x, y, z] (the rows of :func:`_quat_to_dcm` transposed, written out)."""
+    q = np.array([st["q"] for _, st in truth], dtype=float)
+    v = np.array([st["v_ned_mps"] for _, st in truth], dtype=float)
+    if wind:
+        i = np.searchsorted(np.array([t for t, _ in wind]), np.array([t for t, _ in truth]),
+                            side="right") - 1
+        w = np.array([x["wind_ned_mps"] for _, x in wind], dtype=float)[np.maximum(i, 0)]
+        v = v - np.where((i >= 0)[:, None], w, 0.0)
+    qw, qx, qy, qz = q.T
+    vn, ve, vd = v.T
+    u = (1 - 2 * (qy * qy + qz * qz)) * vn + 2 * (qx * qy + qw * qz) * ve \
+        + 2 * (qx * qz - qw * qy) * vd
+    vb = 2 * (qx * qy - qw * qz) * vn + (1 - 2 * (qx * qx + qz * qz)) * ve \
+        + 2 * (qy * qz + qw * qx) * vd
+    wb = 2 * (qx * qz + qw * qy) * vn + 2 * (qy * qz - qw * qx) * ve \
+        + (1 - 2 * (qx * qx + qy * qy)) * vd
+    vt = np.maximum(np.sqrt(u * u + vb * vb + wb * wb), 1e-3)
+    alpha = np.arctan2(wb, u)
+    beta = np.arcsin(np.clip(vb / vt, -1.0, 1.0))
+    roll = np.arctan2(2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+    pitch = -np.arcsin(np.clip(2 * (qx * qz - qw * qy), -1.0, 1.0))
+    return alpha, beta, roll, pitch
 
 
 def summary_table(s: dict[str, Any]) -> str:
