@@ -48,9 +48,11 @@ class MpcController:
              wind_ned: np.ndarray | None) -> tuple[list[float], list[dict[str, Any]]]:
         state, wind_body = state_and_wind_floats(meas.gps.vel_ned, meas.attitude, meas.gyro,
                                                  nav.altitude, wind_ned)
-        return self.autopilot.control(state, Setpoint(setpoint.airspeed, setpoint.altitude,
-                                                      setpoint.climb_rate, setpoint.lateral.bank),
-                                      wind_body)
+        ref = Setpoint(setpoint.airspeed, setpoint.altitude, setpoint.climb_rate,
+                       setpoint.lateral.bank)
+        if not self.autopilot.config.use_wind:      # no wind knowledge: no air data either
+            return self.autopilot.control(state, ref, wind_body)
+        return self.autopilot.control(state, ref, wind_body, meas.airspeed_mps, meas.accel)
 
 
 class PidController:

@@ -367,11 +367,16 @@ def test_cache_hit_loads_without_rebuilding(autopilot, cache, capsys):
     assert cache_key(model, cfg, []) != cache_key(LinearModel.load(DEFAULT_MODEL), cfg, [])
 
 
+def _scaled(box: tuple, factor: float) -> tuple:
+    """A parameter box (half-widths or (lo, hi) pairs) times ``factor``."""
+    return tuple(tuple(factor * v for v in b) if isinstance(b, tuple) else factor * b
+                 for b in box)
+
+
 def test_damaged_cache_is_rebuilt(tmp_path, capsys):
     base = AutopilotConfig()                    # a small build: one step, boxes a tenth wide
     cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
-                  lon_box=tuple(0.1 * b for b in base.lon_box),
-                  lat_box=tuple(0.1 * b for b in base.lat_box))
+                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
     first = Autopilot.load(config=cfg, cache=tmp_path)
     assert first.info.built and "building" in capsys.readouterr().err
     (first.info.folder / "lat.npz").write_bytes(b"PK\x03\x04 truncated")

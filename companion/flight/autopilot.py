@@ -62,6 +62,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from companion.flight.air_data import AirData
 from companion.flight.state import STATE_NAMES
 
 GRAVITY = 9.80665
@@ -76,8 +77,11 @@ LAT_INPUTS = ("delta_a", "delta_r")
 _WIND_SLOT = {"wind_u": "u", "wind_v": "v", "wind_w": "w"}
 CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 #: configuration fields used at run time only: changing them never rebuilds the controllers
-RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within")
+RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band")
 _PSI = STATE_NAMES.index("psi")
+#: the setpoint deviations are clamped to this fraction of their explicit box (inside it, off
+#: its facets)
+_SETPOINT_CLAMP = 0.98
 
 
 @dataclass(frozen=True)
@@ -99,11 +103,11 @@ class AutopilotConfig:
     alpha_min: float = -0.1
     alpha_max: float = 0.3
     pitch_min: float = math.radians(-20)
-    pitch_max: float = math.radians(25)
+    pitch_max: float = math.radians(20)
     bank_limit: float = math.radians(35)
     beta_max: float = math.radians(10)
     deflection_max: float = math.radians(25)
-    lon_box: tuple = (4.0, 3.0, 0.6, 0.35, 10.0, 4.0, 30.0)
+    lon_box: tuple = ((-5.0, 12.0), 3.0, 0.6, 0.35, 10.0, 4.0, 30.0)
     lon_s_box: float = 3.0
     lon_ru_box: tuple = (-3.0, 5.0)
     lat_box: tuple = (3.0, 2.5, 0.8, 0.8, 0.6)
@@ -112,6 +116,13 @@ class AutopilotConfig:
     #: (u_a m/s, altitude m, bank rad) is smaller than this
     integrate_within: tuple = (1.0, 4.0, math.radians(4))
     use_wind: bool = True
+    #: the air-relative velocities from the pitot and accelerometers when they are passed
+    #: (``companion.flight.air_data``; with ``use_wind`` only): the wind estimate cannot
+    #: follow turbulence
+    air_data: bool = True
+    #: airspeed band (m/s) around the setpoint beyond which the altitude reference yields to
+    #: the airspeed's excess or lack of energy (:meth:`Autopilot._energy_exchange`)
+    energy_band: tuple = (3.0, 9.0)
     coverage_samples: int = 300
     seed: int = 0
 
@@ -226,8 +237,10 @@ def _input_limits(model, names, cfg: AutopilotConfig) -> tuple[np.ndarray, np.nd
 
 
 def _box(half) -> tuple[np.ndarray, np.ndarray]:
-    half = np.asarray(half, dtype=float)
-    return -half, half
+    """(lower, upper) bounds of a box given per entry as a half-width or a (lo, hi) pair."""
+    pairs = [(float(h[0]), float(h[1])) if isinstance(h, (tuple, list)) else (-float(h), float(h))
+             for h in half]
+    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
 def _with_integrators(model, states, inputs, integrated) -> tuple[np.ndarray, np.ndarray]:
@@ -472,8 +485,16 @@ class Autopilot:
         self._trim_lists = tuple(float(model.trim[n]) for n in
                                  ("u", "w", "q", "theta", "v", "p", "r", "phi", "airspeed"))
         self._cos_alpha_trim = math.cos(model.trim["alpha"])
+        self._air = AirData(model)
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
+        self._e_h_integrated = 0.0
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
+        #: the setpoint deviations' clamps (e_h m, s m/s): inside the explicit box, so that a
+        #: large altitude error asks for the box edge's bounded climb, not the online twin's
+        #: unbounded one (an altitude capture), and a strong vertical wind's feed-forward
+        #: saturates
+        self._e_h_max = _SETPOINT_CLAMP * cfg.lon_box[4]
+        self._s_max = _SETPOINT_CLAMP * cfg.lon_s_box
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
         #: the config the MPC_* multipliers scale (``cfg`` is it scaled, when built for stored
         #: weights: :meth:`load`)
@@ -536,40 +557,48 @@ class Autopilot:
         limit = self.config.bank_limit
         return max(-limit, min(limit, phi))
 
-    def step(self, state, ref: Setpoint, wind_body=None, airspeed: float | None = None) -> Command:
+    def step(self, state, ref: Setpoint, wind_body=None, airspeed: float | None = None,
+             accel=None) -> Command:
         """One 20 Hz step (``model.dt``): see the module docstring for the arguments
         (:meth:`control`'s step, its results as a :class:`Command`)."""
         x = np.asarray(state, dtype=float).reshape(len(STATE_NAMES)).tolist()
         wind = None if wind_body is None else \
             np.asarray(wind_body, dtype=float).reshape(3).tolist()
-        lon_theta, lat_theta, lon, lat = self._solve(x, ref, wind, airspeed)
+        lon_theta, lat_theta, lon, lat = self._solve(x, ref, wind, airspeed, accel)
         axes = [AxisResult.of(theta, r) for theta, r in ((lon_theta, lon), (lat_theta, lat))]
         inputs = dict(zip(LON_INPUTS, lon[0])) | dict(zip(LAT_INPUTS, lat[0]))
         return Command(controls=self.to_contract(inputs), inputs=inputs, lon=axes[0], lat=axes[1],
                        bank_ref=lat_theta[-1])
 
     def control(self, state: list[float], ref: Setpoint, wind_body: list[float] | None = None,
-                airspeed: float | None = None) -> tuple[list[float], list[dict]]:
+                airspeed: float | None = None, accel=None) -> tuple[list[float], list[dict]]:
         """:meth:`step` on plain floats, the control loop's call: ``state`` the (10,) state
         and ``wind_body`` the body-axis wind as float lists (``companion.flight.state.
         state_and_wind_floats``). Returns (the 4 normalised contract controls, the
         ``/mpc/output`` records of :meth:`Command.records`), the same values as :meth:`step`'s.
 
+        ``airspeed`` (pitot, m/s true) and ``accel`` (body specific force, m/s^2, FRD) are
+        the air data: with both, ``use_wind`` and ``air_data``, the MPCs' air-relative
+        velocities come from them (:meth:`_air_velocity`), the wind estimate then giving only
+        its vertical rate.
+
         The glue around the two explicit laws runs on plain floats (the arrays here have 3 to
         10 entries, where a numpy call costs more than the arithmetic)."""
-        lon_theta, lat_theta, lon, lat = self._solve(state, ref, wind_body, airspeed)
+        lon_theta, lat_theta, lon, lat = self._solve(state, ref, wind_body, airspeed, accel)
         (d_e, d_t), (d_a, d_r) = lon[0], lat[0]
         return self._contract(d_a, d_e, d_r, d_t), [
             _record("mpc_lon", lon_theta, *lon), _record("mpc_lat", lat_theta, *lat)]
 
     def _solve(self, x: list[float], ref: Setpoint, wind_body: list[float] | None,
-               airspeed: float | None) -> tuple[list[float], list[float], tuple, tuple]:
+               airspeed: float | None, accel=None
+               ) -> tuple[list[float], list[float], tuple, tuple]:
         """(lon theta, lat theta, lon :meth:`Axis.solve`, lat :meth:`Axis.solve`) of one step:
         non-finite states replaced by trim, both laws, integrators and counters advanced."""
         if not _all_finite(x):
             x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
         wind = self._wind(x, wind_body, airspeed)
-        lon_theta, lat_theta = self._mpc_states(x, ref, wind)
+        air = self._air_velocity(x, airspeed, accel)
+        lon_theta, lat_theta = self._mpc_states(x, ref, wind, air)
         lon = self.lon.solve(lon_theta)
         lat = self.lat.solve(lat_theta)
         self._integrate(lon_theta, lat_theta)
@@ -594,27 +623,69 @@ class Autopilot:
             wind[0] = x[0] - airspeed * self._cos_alpha_trim
         return wind
 
-    def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float]
-                    ) -> tuple[list[float], list[float]]:
+    def _air_velocity(self, x: list[float], airspeed, accel) -> list[float] | None:
+        """The air data's [du_a, dv_a, dw_a] (``AirData.velocity``, the inputs being flown
+        as the accelerometer saw them), or None: not measured, switched off, or ``use_wind``
+        off (the MPC then knows no wind at all)."""
+        cfg = self.config
+        if accel is None or airspeed is None or not (cfg.air_data and cfg.use_wind):
+            return None
+        (d_e, d_t), (d_a, d_r) = self.lon._last, self.lat._last
+        by_name = {"delta_e": d_e, "delta_t": d_t, "delta_a": d_a, "delta_r": d_r}
+        return self._air.velocity(float(airspeed), accel, x,
+                                  [by_name[n] for n in self._air.inputs])
+
+    def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float],
+                    air: list[float] | None = None) -> tuple[list[float], list[float]]:
         """The parameters theta = [x; d] of the longitudinal and lateral MPCs (module
         docstring), as float lists; ``x`` the model state (absolute, in ``STATE_NAMES``
-        order), ``wind`` body axes."""
+        order), ``wind`` body axes; ``air`` the air data's velocity deviations (None: ground
+        velocity minus ``wind``)."""
         u, w, q, theta, h, v, p, r, phi, _ = x
         t_u, t_w, t_q, t_theta, t_v, t_p, t_r, t_phi, t_airspeed = self._trim_lists
-        u_a = (u - t_u) - wind[0]
-        v_a = (v - t_v) - wind[1]
-        w_a = (w - t_w) - wind[2]
+        if air is None:
+            u_a, v_a, w_a = (u - t_u) - wind[0], (v - t_v) - wind[1], (w - t_w) - wind[2]
+        else:
+            u_a, v_a, w_a = air
         # the airspeed setpoint as a u_a setpoint at the present alpha (trim is in still air)
         ua, wa = t_u + u_a, t_w + w_a
         cos_alpha = ua / math.hypot(ua, wa) if ua > 1.0 else self._cos_alpha_trim
-        r_u = _finite(ref.airspeed, t_airspeed) * cos_alpha - t_u
-        e_h = h - _finite(ref.altitude, h)
-        s = self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0)
+        v_ref = _finite(ref.airspeed, t_airspeed)
+        r_u = v_ref * cos_alpha - t_u
+        airspeed = math.hypot(ua, t_v + v_a, wa)
+        # the altitude error clamped before the energy term, so that beyond the band the
+        # airspeed wins however far the air mass has carried the aircraft
+        e_h = _clamp(h - _finite(ref.altitude, h), self._e_h_max)
+        yielded = self._energy_exchange(airspeed, v_ref)
+        #: what xi_h integrates: the altitude error, none while the reference yields (the
+        #: altitude is given up on purpose then; integrating it would fight the exchange)
+        self._e_h_integrated = e_h if yielded == 0.0 else math.inf
+        e_h = _clamp(e_h + yielded, self._e_h_max)
+        s = _clamp(self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0), self._s_max)
         xi = self._xi
         lon = [u_a, w_a, q - t_q, theta - t_theta, e_h, xi[0], xi[1], s, r_u]
-        phi_r = self.bank_reference(x, ref, math.hypot(ua, t_v + v_a, wa))
+        phi_r = self.bank_reference(x, ref, airspeed)
         lat = [v_a, p - t_p, r - t_r, phi - t_phi, xi[2], phi_r]
         return lon, lat
+
+    def _energy_exchange(self, airspeed: float, v_ref: float) -> float:
+        """The altitude (m) the altitude reference yields to the airspeed's energy beyond the
+        band ``v_ref`` +- ``energy_band`` (m/s): (V^2 - V_b^2) / 2g with V_b the band's edge,
+        negative above it (the reference rises: the law pitches up and climbs rather than
+        overspeed), positive below it (the reference sinks: no stall for altitude).
+
+        Added to e_h = h - h_ref. Why: in a rising (sinking) air mass stronger than the idle
+        (full-throttle) climb rate the aircraft cannot hold both altitude and airspeed, and the
+        law's short horizon, whose DARE tail assumes an unsaturated throttle, kept the altitude
+        and let the airspeed run to 35-40 m/s (``missions/windy.toml``). Inside the band it is 0:
+        the setpoints as guidance gave them."""
+        below, above = self.config.energy_band
+        hi, lo = v_ref + above, v_ref - below
+        if airspeed > hi:
+            return -(airspeed * airspeed - hi * hi) / (2.0 * GRAVITY)
+        if airspeed < lo:
+            return (lo * lo - airspeed * airspeed) / (2.0 * GRAVITY)
+        return 0.0
 
     def _wind_climb_rate(self, x, wind) -> float:
         """The wind's part of the ground climb rate, m/s: the G_a row of h (= sin(theta) wind_u
@@ -630,7 +701,7 @@ class Autopilot:
         small errors integrate) and clamped to the explicit box (anti-windup)."""
         dt = self.dt
         out = []
-        for xi, e, within, hi in zip(self._xi, (lon_theta[0] - lon_theta[8], lon_theta[4],
+        for xi, e, within, hi in zip(self._xi, (lon_theta[0] - lon_theta[8], self._e_h_integrated,
                                                 lat_theta[3] - lat_theta[5]),
                                      self.config.integrate_within, self._xi_hi):
             out.append(min(max(xi + dt * (e if abs(e) < within else 0.0), -hi), hi))
@@ -663,6 +734,11 @@ def _all_finite(values: list[float]) -> bool:
     """True when every entry is finite: their sum is (a sum of finite floats is finite unless
     it overflows), or else each one is."""
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def _clamp(value: float, limit: float) -> float:
+    """``value`` clipped to [-limit, limit]."""
+    return -limit if value < -limit else limit if value > limit else value
 
 
 def _finite(value, default: float) -> float:
