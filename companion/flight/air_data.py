@@ -61,6 +61,8 @@ class AirData:
             self._rows[row] = ([float(x) for x in a],
                                [float(x) for x in model.B[states.index(row)]])
         self._i = {n: states.index(n) for n in ("u", "v", "w")}
+        self._rate_i = [states.index(n) for n in ("p", "q", "r")]
+        self._V0 = math.sqrt(self._u0 ** 2 + self._v0 ** 2 + self._w0 ** 2)
         self._trim_x = [float(t[n]) for n in states]
         self._trim_u = [float(t[n]) for n in inputs]
         self.inputs = tuple(inputs)
@@ -76,21 +78,29 @@ class AirData:
         fy, fz = float(accel[1]), float(accel[2])
         if not (math.isfinite(airspeed) and airspeed > 5.0 and math.isfinite(fy + fz)):
             return None
-        dx = [xi - ti for xi, ti in zip(x, self._trim_x)]
-        iu, iv, iw = self._i["u"], self._i["v"], self._i["w"]
-        dx[iu] = airspeed * self._u0 / math.hypot(self._u0, self._w0) - self._u0
-        dx[iv] = dx[iw] = 0.0
+        # the forces scale with the dynamic pressure: the specific force and the rate terms
+        # (damping ~ q_bar * rate / V) brought to the trim airspeed V0, where the rows hold;
+        # what they then give is the flow angles (alpha, beta), as at V0
+        k = self._V0 / airspeed
+        fy, fz = fy * k * k, fz * k * k
+        dx = [(xi - ti) for xi, ti in zip(x, self._trim_x)]
+        for i in self._rate_i:
+            dx[i] *= k
+        for i in self._i.values():
+            dx[i] = 0.0
         (a_v, b_v), (a_w, b_w) = self._rows["v"], self._rows["w"]
         rest_v = sum(a * d for a, d in zip(a_v, dx)) + sum(b * d for b, d in zip(b_v, du))
         rest_w = sum(a * d for a, d in zip(a_w, dx)) + sum(b * d for b, d in zip(b_w, du))
-        # the 2 x 2 system in (dv_a, dw_a), the side and normal force equations
+        # the 2 x 2 system in (dv, dw) at V0, the side and normal force equations
+        iv, iw = self._i["v"], self._i["w"]
         m11, m12, m21, m22 = a_v[iv], a_v[iw], a_w[iv], a_w[iw]
         r1, r2 = fy - self._f0["v"] - rest_v, fz - self._f0["w"] - rest_w
         det = m11 * m22 - m12 * m21
-        dv = (r1 * m22 - m12 * r2) / det
-        dw = (m11 * r2 - m21 * r1) / det
-        v, w = self._v0 + dv, self._w0 + dw
-        u = math.sqrt(max(airspeed * airspeed - v * v - w * w, 1.0))
-        if not math.isfinite(u + dv + dw):
+        v0 = self._v0 + (r1 * m22 - m12 * r2) / det
+        w0 = self._w0 + (m11 * r2 - m21 * r1) / det
+        # the flow direction at V0, the pitot's speed along it
+        scale = airspeed / math.sqrt(self._u0 * self._u0 + v0 * v0 + w0 * w0)
+        u, v, w = self._u0 * scale, v0 * scale, w0 * scale
+        if not math.isfinite(u + v + w):
             return None
-        return [u - self._u0, dv, dw]
+        return [u - self._u0, v - self._v0, w - self._w0]

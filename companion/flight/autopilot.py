@@ -107,7 +107,7 @@ class AutopilotConfig:
     bank_limit: float = math.radians(35)
     beta_max: float = math.radians(10)
     deflection_max: float = math.radians(25)
-    lon_box: tuple = ((-5.0, 12.0), 3.0, 0.6, 0.35, 10.0, 4.0, 30.0)
+    lon_box: tuple = ((-5.0, 15.0), (-5.0, 3.0), 0.6, 0.35, 10.0, 4.0, 30.0)
     lon_s_box: float = 3.0
     lon_ru_box: tuple = (-3.0, 5.0)
     lat_box: tuple = (3.0, 2.5, 0.8, 0.8, 0.6)
