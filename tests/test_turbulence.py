@@ -1,0 +1,191 @@
+"""The explicit-MPC autopilot in moderate turbulence: ``mpflight fly --scenario missions/windy.toml``
+(10 m/s westerly, MIL-F-8785C moderate Dryden turbulence, two gusts, 3 % airspeed scale error).
+
+Thresholds against the code before this change (same seeds, docs/autopilot.md "Turbulence"):
+
+| seed 7 (the file's) | before | after | bound |
+|---|---|---|---|
+| fallback share | 45.7 % | 0.4 % | < 3 % |
+| cross-track RMS / max, m | 5.68 / 44.7 | 2.47 / 12.0 | < 3.5 / < 20 |
+| pitch samples beyond 20 deg | 311 | 6 | < 50 |
+| MPC u_a, w_a, v_a minus truth, RMS m/s | 2.35, 3.20, 2.53 | 0.45, 0.24, 0.64 | < 0.7, 0.5, 1.0 |
+| altitude RMS, m | 8.0 | 15.9 | < 25 (a sanity bound: seed 7 is the updraft-heavy one) |
+
+Seed 7's air rises at 1.7 m/s on average, faster than the aircraft sinks at idle: the energy
+must go into height or speed; the old law held the height better there by diving to 35-40 m/s
+on states that were wrong by the gusts. On seeds 2 and 3 (``slow``) the altitude RMS went from
+68.0 and 47.5 m to 8.5 and 8.0 m.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from companion.flight.autopilot import Autopilot, AutopilotConfig, Setpoint
+from tests.fly_helpers import ROOT, fly
+
+WINDY = ROOT / "missions" / "windy.toml"
+
+
+def _check_windy(run, fallback_share: float, xt_rms: float, xt_max: float, alt_rms: float) -> dict:
+    s = run.summary
+    assert s is not None, run.stderr[-3000:]
+    print(f"\nwindy: fallbacks {s['mpc_fallbacks']}/{s['mpc_steps']}, cross-track RMS "
+          f"{s['cross_track_rms_m']:.2f} max {s['cross_track_max_m']:.2f} m, altitude RMS "
+          f"{s['altitude_rms_m']:.2f} m, airspeed RMS {s['airspeed_rms_mps']:.2f} m/s, "
+          f"{s['sim_seconds']:.0f} s, violations {s['constraint_violations']}")
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert s["completed"] is True
+    assert s["waypoints_reached"] == s["waypoints_total"] == 7
+    assert s["mpc_infeasible"] == 0
+    assert s["constraint_violations"]["actuators"] == 0
+    assert s["mpc_fallbacks"] < fallback_share * s["mpc_steps"]
+    assert s["cross_track_rms_m"] < xt_rms
+    assert s["cross_track_max_m"] < xt_max
+    assert s["altitude_rms_m"] < alt_rms
+    return s
+
+
+def _quat_to_dcm(q) -> np.ndarray:
+    """Body-to-NED rotation of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[float, float, float]:
+    """RMS (m/s) of the MPCs' air-relative u_a, w_a (/mpc/output mpc_lon x[0:2]) and v_a
+    (mpc_lat x[0]) minus the truth's (body-axis velocity over the air: /truth/state minus
+    /truth/wind, deviations from the model's trim), after ``skip_s`` seconds."""
+    from companion.logread import open_log
+    from contract.linear_model import LinearModel
+    from companion.flight.autopilot import DEFAULT_MODEL
+    trim = LinearModel.load(DEFAULT_MODEL).trim
+    reader = open_log(log)
+    truth = list(reader.json_messages("/truth/state"))
+    wind = list(reader.json_messages("/truth/wind"))
+    t_truth = np.array([t for t, _ in truth])
+    t_wind = np.array([t for t, _ in wind])
+    errors = []
+    lon = None
+    for t, rec in reader.json_messages("/mpc/output"):
+        if rec["controller"] == "mpc_lon":
+            lon = rec
+            continue
+        if rec["controller"] != "mpc_lat" or lon is None or t < skip_s * 1e9:
+            continue
+        st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
+        w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
+        u, v, wb = _quat_to_dcm(st["q"]).T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
+        errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
+                       rec["x"][0] - (v - trim["v"])))
+    e = np.array(errors)
+    assert len(e) > 1000
+    return tuple(float(np.sqrt(np.mean(e[:, k] ** 2))) for k in range(3))
+
+
+def test_windy_scenario_is_flown_by_the_explicit_law(tmp_path):
+    """The file's seed 7: completed, < 3 % of the MPC steps on the online twin (was 45.7 %), the
+    MPCs' air-relative states within 0.7/0.5/1.0 m/s RMS of the truth (were 2.35/3.20/2.53)."""
+    run = fly(tmp_path, "windy", "--scenario", str(WINDY))
+    s = _check_windy(run, fallback_share=0.03, xt_rms=3.5, xt_max=20.0, alt_rms=25.0)
+    assert s["constraint_violations"]["pitch"] < 50
+    u_err, w_err, v_err = air_state_errors(run.log)
+    print(f"air-relative state error RMS: u_a {u_err:.2f}, w_a {w_err:.2f}, v_a {v_err:.2f} m/s")
+    assert u_err < 0.7 and w_err < 0.5 and v_err < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 3])
+def test_windy_scenario_other_seeds(tmp_path, seed):
+    """Seeds 2 and 3: altitude RMS < 15 m (was 68.0 and 47.5), cross-track max < 15 m (was 56.5
+    and 20.8), fallbacks < 3 % (were 38.6 and 35.5 %)."""
+    run = fly(tmp_path, "windy", "--scenario", str(WINDY), "--seed", str(seed))
+    _check_windy(run, fallback_share=0.03, xt_rms=3.0, xt_max=15.0, alt_rms=15.0)
+
+
+# -- the pieces, without a flight --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def autopilot():
+    return Autopilot.load()
+
+
+def _lon_theta(ap: Autopilot, airspeed: float, altitude_error: float) -> list[float]:
+    """The longitudinal parameter for a wings-level state at trim attitude flying ``airspeed``
+    (air data from the pitot, the trim specific force) ``altitude_error`` m above the setpoint."""
+    t = ap.model.trim
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0 + altitude_error, t["v"], 0.0, 0.0, 0.0, 0.0]
+    accel = (0.0, 0.0, -9.7182 * (airspeed / t["airspeed"]) ** 2)
+    air = ap._air_velocity(x, airspeed, accel)
+    return ap._mpc_states(x, Setpoint(23.0, 1000.0), [0.0, 0.0, 0.0], air)[0]
+
+
+def test_altitude_error_is_clamped_and_yields_beyond_the_airspeed_band(autopilot):
+    """e_h is clamped inside the explicit box (an altitude capture, not the twin's unbounded
+    climb); beyond the band (3 m/s below, 9 m/s above the setpoint) the reference yields the
+    airspeed's energy, (V^2 - V_band^2) / 2g, so the law climbs rather than dive faster."""
+    ap = autopilot
+    box = ap.config.lon_box[4]
+    below, above = ap.config.energy_band
+    assert _lon_theta(ap, 23.0, -40.0)[4] == pytest.approx(-0.98 * box)
+    assert _lon_theta(ap, 23.0, 3.0)[4] == pytest.approx(3.0, abs=1e-9)
+    assert _lon_theta(ap, 23.0 + above - 0.5, 3.0)[4] == pytest.approx(3.0, abs=1e-9)
+    fast = 23.0 + above + 1.0
+    want = 3.0 - (fast ** 2 - (23.0 + above) ** 2) / (2 * 9.80665)
+    assert _lon_theta(ap, fast, 3.0)[4] == pytest.approx(want, abs=1e-6)
+    # far above the band the airspeed wins however high the aircraft is
+    assert _lon_theta(ap, 38.0, 40.0)[4] < 0.0
+    slow = 23.0 - below - 1.0
+    want = -3.0 + ((23.0 - below) ** 2 - slow ** 2) / (2 * 9.80665)
+    assert _lon_theta(ap, slow, -3.0)[4] == pytest.approx(want, abs=1e-6)
+
+
+def test_air_data_gives_the_pitot_speed_and_the_flow_angles(autopilot):
+    """At the trim specific force the air data return the trim flow angles at the pitot's
+    speed (the dynamic pressure scaling), and a normal force 1 m/s^2 beyond trim at 23 m/s is
+    the model's alpha change, 1 / F_z,w = 1 / 2.96 m/s of w_a."""
+    ap = autopilot
+    t = ap.model.trim
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    for speed in (18.0, 23.0, 35.0):
+        fz = -9.7182 * (speed / 23.0) ** 2        # the trim lift at that dynamic pressure
+        du, dv, dw = ap._air.velocity(speed, (0.0, 0.0, fz), x, [0.0] * 4)
+        u, v, w = t["u"] + du, t["v"] + dv, t["w"] + dw
+        assert math.sqrt(u * u + v * v + w * w) == pytest.approx(speed, abs=1e-9)
+        assert math.atan2(w, u) == pytest.approx(t["alpha"], abs=2e-3)
+    fz0 = -9.7182
+    _, _, dw = ap._air.velocity(23.0, (0.0, 0.0, fz0 - 1.0), x, [0.0] * 4)
+    zw = ap.model.A[1, 1]
+    assert dw == pytest.approx(-1.0 / zw, rel=0.02)
+    assert ap._air.velocity(float("nan"), (0.0, 0.0, fz0), x, [0.0] * 4) is None
+    assert ap._air.velocity(3.0, (0.0, 0.0, fz0), x, [0.0] * 4) is None
+
+
+def test_no_air_data_without_the_wind(autopilot):
+    """``use_wind`` off: the MPC knows no wind, air data included (the issue 9 comparison)."""
+    from dataclasses import replace
+    off = Autopilot(autopilot.model, replace(autopilot.config, use_wind=False), autopilot.lon,
+                    autopilot.lat, autopilot.info)
+    t = autopilot.model.trim
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    assert off._air_velocity(x, 23.0, (0.0, 0.0, -9.7)) is None
+    assert autopilot._air_velocity(x, 23.0, (0.0, 0.0, -9.7)) is not None
+
+
+def test_replans_for_a_stronger_wind_or_a_much_weaker_one_only():
+    """Turbulence moves the wind estimate's speed by +-2 m/s; the plan follows a rise of more
+    than 1 m/s (its turns may no longer be flyable) and a fall of more than 3 m/s."""
+    from companion.navigator import Navigator
+    nav = SimpleNamespace(_wind=(0.0, 10.0))
+    assert Navigator._wind_replan(nav, (0.0, 11.2))
+    assert not Navigator._wind_replan(nav, (0.0, 10.9))
+    assert not Navigator._wind_replan(nav, (0.0, 7.5))
+    assert Navigator._wind_replan(nav, (0.0, 6.5))
+    assert not Navigator._wind_replan(nav, (10.0, 0.0))     # direction alone: same radius
+    assert Navigator._wind_replan(SimpleNamespace(_wind=None), (0.0, 0.0))
