@@ -40,9 +40,10 @@ _GRAVITY_COLUMNS = ("theta", "phi", "psi")
 class AirData:
     """Air-relative velocity deviations from trim (du_a, dv_a, dw_a), m/s body axes, from the
     pitot airspeed (m/s, true), the body specific force (m/s^2, FRD, as HIL_SENSOR's
-    x/y/zacc) and the state; built from a ``contract.linear_model.LinearModel``."""
+    x/y/zacc) and the state; built from a ``contract.linear_model.LinearModel``, the inputs
+    passed in ``input_order``."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, input_order=("delta_e", "delta_t", "delta_a", "delta_r")) -> None:
         t = model.trim
         states, inputs = list(model.states), list(model.inputs)
         self._u0, self._v0, self._w0 = float(t["u"]), float(t["v"]), float(t["w"])
@@ -60,12 +61,22 @@ class AirData:
                 a[states.index(name)] = 0.0
             self._rows[row] = ([float(x) for x in a],
                                [float(x) for x in model.B[states.index(row)]])
-        self._i = {n: states.index(n) for n in ("u", "v", "w")}
-        self._rate_i = [states.index(n) for n in ("p", "q", "r")]
+        iv, iw = states.index("v"), states.index("w")
+        (a_v, b_v), (a_w, b_w) = self._rows["v"], self._rows["w"]
+        det = a_v[iv] * a_w[iw] - a_v[iw] * a_w[iv]
+        #: the inverse of the (dv, dw) block of the side and normal force rows
+        self._inv = (a_w[iw] / det, -a_v[iw] / det, -a_w[iv] / det, a_v[iv] / det)
+        rates = {states.index(n) for n in ("p", "q", "r")}
+        velocities = {states.index(n) for n in ("u", "v", "w")}
+        #: (state index, trim, side-force and normal-force coefficients, a rate) of the other
+        #: states that act on the two rows
+        self._terms = [(i, float(t[states[i]]), a_v[i], a_w[i], i in rates)
+                       for i in range(len(states))
+                       if i not in velocities and (a_v[i] != 0.0 or a_w[i] != 0.0)]
+        order = [inputs.index(n) for n in input_order]
+        #: the inputs' coefficients in ``input_order``
+        self._inputs = [(b_v[j], b_w[j]) for j in order]
         self._V0 = math.sqrt(self._u0 ** 2 + self._v0 ** 2 + self._w0 ** 2)
-        self._trim_x = [float(t[n]) for n in states]
-        self._trim_u = [float(t[n]) for n in inputs]
-        self.inputs = tuple(inputs)
 
     def velocity(self, airspeed: float, accel, x: list[float], du: list[float]
                  ) -> list[float] | None:
@@ -73,8 +84,8 @@ class AirData:
         measurements cannot give them (non-finite, airspeed below 5 m/s).
 
         ``x``: the model state (absolute, the model's state order; its u, v, w are not used),
-        ``du``: the input deviations from trim in the model's input order (the command being
-        flown, whose direct force the accelerometer also sees)."""
+        ``du``: the input deviations from trim in ``input_order`` (the command being flown,
+        whose direct force the accelerometer also sees)."""
         fy, fz = float(accel[1]), float(accel[2])
         if not (math.isfinite(airspeed) and airspeed > 5.0 and math.isfinite(fy + fz)):
             return None
@@ -82,22 +93,17 @@ class AirData:
         # (damping ~ q_bar * rate / V) brought to the trim airspeed V0, where the rows hold;
         # what they then give is the flow angles (alpha, beta), as at V0
         k = self._V0 / airspeed
-        fy, fz = fy * k * k, fz * k * k
-        dx = [(xi - ti) for xi, ti in zip(x, self._trim_x)]
-        for i in self._rate_i:
-            dx[i] *= k
-        for i in self._i.values():
-            dx[i] = 0.0
-        (a_v, b_v), (a_w, b_w) = self._rows["v"], self._rows["w"]
-        rest_v = sum(a * d for a, d in zip(a_v, dx)) + sum(b * d for b, d in zip(b_v, du))
-        rest_w = sum(a * d for a, d in zip(a_w, dx)) + sum(b * d for b, d in zip(b_w, du))
-        # the 2 x 2 system in (dv, dw) at V0, the side and normal force equations
-        iv, iw = self._i["v"], self._i["w"]
-        m11, m12, m21, m22 = a_v[iv], a_v[iw], a_w[iv], a_w[iw]
-        r1, r2 = fy - self._f0["v"] - rest_v, fz - self._f0["w"] - rest_w
-        det = m11 * m22 - m12 * m21
-        v0 = self._v0 + (r1 * m22 - m12 * r2) / det
-        w0 = self._w0 + (m11 * r2 - m21 * r1) / det
+        r1, r2 = fy * k * k - self._f0["v"], fz * k * k - self._f0["w"]
+        for i, trim, cv, cw, rate in self._terms:
+            d = (x[i] - trim) * k if rate else x[i] - trim
+            r1 -= cv * d
+            r2 -= cw * d
+        for (cv, cw), d in zip(self._inputs, du):
+            r1 -= cv * d
+            r2 -= cw * d
+        i11, i12, i21, i22 = self._inv
+        v0 = self._v0 + i11 * r1 + i12 * r2
+        w0 = self._w0 + i21 * r1 + i22 * r2
         # the flow direction at V0, the pitot's speed along it
         scale = airspeed / math.sqrt(self._u0 * self._u0 + v0 * v0 + w0 * w0)
         u, v, w = self._u0 * scale, v0 * scale, w0 * scale

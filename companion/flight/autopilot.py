@@ -485,7 +485,7 @@ class Autopilot:
         self._trim_lists = tuple(float(model.trim[n]) for n in
                                  ("u", "w", "q", "theta", "v", "p", "r", "phi", "airspeed"))
         self._cos_alpha_trim = math.cos(model.trim["alpha"])
-        self._air = AirData(model)
+        self._air = AirData(model, LON_INPUTS + LAT_INPUTS)
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
         self._e_h_integrated = 0.0
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
@@ -630,10 +630,7 @@ class Autopilot:
         cfg = self.config
         if accel is None or airspeed is None or not (cfg.air_data and cfg.use_wind):
             return None
-        (d_e, d_t), (d_a, d_r) = self.lon._last, self.lat._last
-        by_name = {"delta_e": d_e, "delta_t": d_t, "delta_a": d_a, "delta_r": d_r}
-        return self._air.velocity(float(airspeed), accel, x,
-                                  [by_name[n] for n in self._air.inputs])
+        return self._air.velocity(float(airspeed), accel, x, self.lon._last + self.lat._last)
 
     def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float],
                     air: list[float] | None = None) -> tuple[list[float], list[float]]:
