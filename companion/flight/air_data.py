@@ -20,12 +20,15 @@ air-relative velocities: G = -A S there):
 
     f_y - f_y0 = F_y (dx_a) + B_y du,   f_z - f_z0 = F_z (dx_a) + B_z du.
 
-With the pitot's V_a = |(u_a, v_a, w_a)| (trim plus deviations) this gives the three
-deviations: w_a from the normal force (F_z,w = -2.96 1/s on the shipped model), v_a from the
-side force (F_y,v = -0.46 1/s), then u_a = sqrt(V_a^2 - v_a^2 - w_a^2) - u_trim. Measured
-against truth on the windy scenario's log: 0.39, 0.36 and 0.78 m/s RMS (the pitot's 3 %
-scale error is most of the first; accelerometer noise 0.23 m/s^2 per 120 Hz sample gives
-0.08 m/s in w_a and 0.5 m/s in v_a; the linearisation the rest).
+The forces scale with the dynamic pressure, so the measured specific force (and the rate terms,
+damping ~ q_bar rate / V) are first brought to the trim airspeed V0, where the rows hold: the
+normal force then gives dw (F_z,w = -2.96 1/s on the shipped model) and the side force dv
+(F_y,v = -0.46 1/s), i.e. the flow angles alpha and beta, and the pitot's V_a the speed along
+that direction. Measured against truth on the windy scenario's log (seed 7): u_a 0.45, w_a
+0.24, v_a 0.64 m/s RMS, w_a 0.23-0.27 in every airspeed bin from 15 to 45 m/s (without the
+dynamic-pressure scaling 0.74 at 35 m/s); the pitot's 3 % scale error is most of the u_a
+error, the accelerometer's noise (0.23 m/s^2 per 120 Hz sample) through the small side-force
+derivative most of the v_a error.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ import math
 
 import numpy as np
 
-#: the specific-force rows used, and their kinematic/gravity Jacobian entries at trim
+#: the states whose columns in the velocity rows are gravity terms, not aerodynamic ones
 _GRAVITY_COLUMNS = ("theta", "phi", "psi")
 
 

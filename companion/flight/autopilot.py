@@ -23,6 +23,12 @@ model is the bare airframe, the MPCs stabilise the spiral mode themselves (DARE 
 - Lateral MPC, state [v_a, p, r, phi, xi_phi], inputs [delta_a, delta_r], parameter phi_ref.
   Soft limits: bank (the bank-limit parameter) and sideslip; hard: aileron, rudder.
 
+In turbulence the wind estimate (of the mean wind) cannot give the air-relative velocities: when
+the pitot airspeed and the accelerometers are passed, they do (``companion.flight.air_data``).
+The setpoint deviations e_h and s are clamped into the explicit box, and beyond an airspeed
+band around its setpoint the altitude reference yields to the airspeed's energy
+(:meth:`Autopilot._energy_exchange`; docs/autopilot.md, "Turbulence").
+
 Each MPC is condensed to an mp-QP (``companion.theory.mpc``, eq. 2.1 / 3.14), solved offline
 (``companion.theory.mpqp``) and evaluated by point location; when the parameter lies outside
 the explicit solution's box the online twin (piqp) decides that step (counted). The steady
