@@ -386,6 +386,25 @@ def test_damaged_cache_is_rebuilt(tmp_path, capsys):
     assert not Autopilot.load(config=cfg, cache=tmp_path).info.built
 
 
+def test_a_changed_axis_rebuilds_that_axis_only(tmp_path, capsys):
+    """A per-axis cache: another lateral weight is a new build (its own key and folder), whose
+    longitudinal law is the first build's, reused rather than solved again; --force solves both."""
+    base = AutopilotConfig()
+    cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
+                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
+    first = Autopilot.load(config=cfg, cache=tmp_path)
+    capsys.readouterr()
+    other = Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path)
+    err = capsys.readouterr().err
+    assert other.info.built and other.info.key != first.info.key
+    assert f"lon: {first.info.regions['lon']} regions, the same problem as in " \
+           f"{first.info.folder.name}: reused" in err
+    assert "lat: " in err and "lat: " + str(other.info.regions["lat"]) + " regions in" in err
+    assert (other.info.folder / "lon.npz").read_bytes() == (first.info.folder / "lon.npz").read_bytes()
+    Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path, force=True)
+    assert "reused" not in capsys.readouterr().err
+
+
 def test_build_command_reports_and_caches(cache, capsys):
     from mpflight.cli import main
     assert main(["build", "--cache", str(cache)]) == 0

@@ -425,6 +425,36 @@ def cache_key(model, cfg: AutopilotConfig, problems) -> str:
     return h.hexdigest()
 
 
+def axis_key(problem, cfg: AutopilotConfig) -> str:
+    """sha256 of what one axis's explicit solution depends on: its mp-QP problem (which holds
+    the model, weights, limits and box that reach it), the solver's coverage samples and seed,
+    the solution format. Two configurations that differ in the other axis only share it."""
+    from companion.theory.mpqp import SOLUTION_VERSION
+    h = hashlib.sha256()
+    for part in (problem.digest(), f"coverage {cfg.coverage_samples} seed {cfg.seed}",
+                 f"layout {LAYOUT_VERSION} solution {SOLUTION_VERSION}"):
+        h.update(part.encode())
+    return h.hexdigest()
+
+
+def _reuse_axis(root: Path, name: str, key: str, problem):
+    """(solution, its folder) of axis ``name`` from another cached build under ``root`` whose
+    meta.json names the same :func:`axis_key` (a per-axis cache: a changed lateral
+    configuration does not solve the longitudinal law again), or None."""
+    from companion.theory.mpqp import MpqpError, Solution
+    for meta in sorted(root.glob("autopilot-*/meta.json")):
+        try:
+            if json.loads(meta.read_text()).get("axes", {}).get(name) != key:
+                continue
+            sol = Solution.load(meta.parent / f"{name}.npz")
+        except (MpqpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile,
+                AttributeError):
+            continue                     # damaged or foreign: not reused
+        if sol.problem_hash == problem.digest():
+            return sol, meta.parent
+    return None
+
+
 @dataclass
 class BuildInfo:
     key: str
@@ -459,13 +489,22 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
         print(f"mpflight: building the explicit MPC controllers into {folder} "
               f"(cache {'rebuild forced' if force else 'miss'})", file=log, flush=True)
         folder.mkdir(parents=True, exist_ok=True)
+        axis_keys = {k: axis_key(problem, cfg) for k, problem in problems.items()}
         for k, problem in problems.items():
+            reused = None if force else _reuse_axis(folder.parent, k, axis_keys[k], problem)
+            if reused is not None:
+                sols[k], source = reused
+                sols[k].save(folder / f"{k}.npz")
+                print(f"mpflight:   {k}: {len(sols[k].regions)} regions, the same problem as "
+                      f"in {source.name}: reused", file=log, flush=True)
+                continue
             sols[k] = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
             sols[k].save(folder / f"{k}.npz")
             print(f"mpflight:   {k}: {len(sols[k].regions)} regions in {sols[k].seconds:.1f} s",
                   file=log, flush=True)
         (folder / "meta.json").write_text(json.dumps(
-            {"key": key, "model_digest": model.digest(), "config": asdict(cfg)}, indent=1) + "\n")
+            {"key": key, "model_digest": model.digest(), "config": asdict(cfg),
+             "axes": axis_keys}, indent=1) + "\n")
         built = True
     info = BuildInfo(key, folder, built, {k: len(s.regions) for k, s in sols.items()},
                      {k: s.seconds for k, s in sols.items()},
