@@ -367,11 +367,16 @@ def test_cache_hit_loads_without_rebuilding(autopilot, cache, capsys):
     assert cache_key(model, cfg, []) != cache_key(LinearModel.load(DEFAULT_MODEL), cfg, [])
 
 
+def _scaled(box: tuple, factor: float) -> tuple:
+    """A parameter box (half-widths or (lo, hi) pairs) times ``factor``."""
+    return tuple(tuple(factor * v for v in b) if isinstance(b, tuple) else factor * b
+                 for b in box)
+
+
 def test_damaged_cache_is_rebuilt(tmp_path, capsys):
     base = AutopilotConfig()                    # a small build: one step, boxes a tenth wide
     cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
-                  lon_box=tuple(0.1 * b for b in base.lon_box),
-                  lat_box=tuple(0.1 * b for b in base.lat_box))
+                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
     first = Autopilot.load(config=cfg, cache=tmp_path)
     assert first.info.built and "building" in capsys.readouterr().err
     (first.info.folder / "lat.npz").write_bytes(b"PK\x03\x04 truncated")
@@ -379,6 +384,25 @@ def test_damaged_cache_is_rebuilt(tmp_path, capsys):
     assert again.info.built and "cache miss" in capsys.readouterr().err
     assert again.info.regions == first.info.regions
     assert not Autopilot.load(config=cfg, cache=tmp_path).info.built
+
+
+def test_a_changed_axis_rebuilds_that_axis_only(tmp_path, capsys):
+    """A per-axis cache: another lateral weight is a new build (its own key and folder), whose
+    longitudinal law is the first build's, reused rather than solved again; --force solves both."""
+    base = AutopilotConfig()
+    cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
+                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
+    first = Autopilot.load(config=cfg, cache=tmp_path)
+    capsys.readouterr()
+    other = Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path)
+    err = capsys.readouterr().err
+    assert other.info.built and other.info.key != first.info.key
+    assert f"lon: {first.info.regions['lon']} regions, the same problem as in " \
+           f"{first.info.folder.name}: reused" in err
+    assert "lat: " in err and "lat: " + str(other.info.regions["lat"]) + " regions in" in err
+    assert (other.info.folder / "lon.npz").read_bytes() == (first.info.folder / "lon.npz").read_bytes()
+    Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path, force=True)
+    assert "reused" not in capsys.readouterr().err
 
 
 def test_build_command_reports_and_caches(cache, capsys):
