@@ -56,3 +56,33 @@ def simulate(system: LinearSystem, steps: int, rng: np.random.Generator, x0=None
         ys.append(system.C @ x + Lr @ rng.normal(size=system.p))
         us.append(u)
     return xs, ys, us
+
+
+def batch_estimate(system: LinearSystem, x0, P0, ys, us, missing=()) -> np.ndarray:
+    """Full-information estimate of eq. 3.6 by a dense least-squares solve (independent of the
+    filters): stack x0 and w(0..T-1), minimise the weighted residuals, project to x(T).
+    ``us[k]`` is u(k-1) (``us[0]`` unused); the samples k in ``missing`` have no measurement
+    term (a missing y(k) adds nothing to the cost). The feedthrough D u(k-1) is subtracted."""
+    n, q, T = system.n, system.q, len(ys) - 1
+    nz = n + T * q
+    Sx = np.zeros(((T + 1) * n, nz))
+    off = np.zeros((T + 1) * n)
+    Sx[:n, :n] = np.eye(n)
+    for k in range(T):
+        Sx[(k + 1) * n:(k + 2) * n] = system.A @ Sx[k * n:(k + 1) * n]
+        Sx[(k + 1) * n:(k + 2) * n, n + k * q:n + (k + 1) * q] += system.G
+        off[(k + 1) * n:(k + 2) * n] = system.A @ off[k * n:(k + 1) * n] + system.B @ us[k + 1]
+    def whiten(M):
+        return np.linalg.cholesky(np.linalg.inv(M)).T
+    rows, rhs = [np.hstack([whiten(P0), np.zeros((n, T * q))])], [whiten(P0) @ x0]
+    for k in range(T):
+        sel = np.zeros((q, nz)); sel[:, n + k * q:n + (k + 1) * q] = np.eye(q)
+        rows.append(whiten(system.Q) @ sel); rhs.append(np.zeros(q))
+    for k in range(T + 1):
+        if k in missing:
+            continue
+        Wr = whiten(system.R)
+        rows.append(Wr @ system.C @ Sx[k * n:(k + 1) * n])
+        rhs.append(Wr @ (ys[k] - system.D @ us[k] - system.C @ off[k * n:(k + 1) * n]))
+    z = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    return Sx[-n:] @ z + off[-n:]

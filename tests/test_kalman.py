@@ -7,35 +7,9 @@ import pytest
 from companion.theory.kalman import (KalmanFilter, LinearSystem, ModelError, smoothed_covariance,
                                      correct_covariance, predict_covariance, steady_state)
 from companion.theory.mhe import Constraints, build_window
-from estimation_cases import random_system, simulate
+from estimation_cases import batch_estimate, random_system, simulate
 
 SEED = 31
-
-
-def batch_estimate(system: LinearSystem, x0, P0, ys, us) -> np.ndarray:
-    """Full-information estimate of eq. 3.6 by a dense least-squares solve (independent of the
-    filter): stack x0 and w(0..T-1), minimise the weighted residuals, project to x(T)."""
-    n, q, T = system.n, system.q, len(ys) - 1
-    nz = n + T * q
-    Sx = np.zeros(((T + 1) * n, nz))
-    off = np.zeros((T + 1) * n)
-    Sx[:n, :n] = np.eye(n)
-    for k in range(T):
-        Sx[(k + 1) * n:(k + 2) * n] = system.A @ Sx[k * n:(k + 1) * n]
-        Sx[(k + 1) * n:(k + 2) * n, n + k * q:n + (k + 1) * q] += system.G
-        off[(k + 1) * n:(k + 2) * n] = system.A @ off[k * n:(k + 1) * n] + system.B @ us[k + 1]
-    def whiten(M):
-        return np.linalg.cholesky(np.linalg.inv(M)).T
-    rows, rhs = [np.hstack([whiten(P0), np.zeros((n, T * q))])], [whiten(P0) @ x0]
-    for k in range(T):
-        sel = np.zeros((q, nz)); sel[:, n + k * q:n + (k + 1) * q] = np.eye(q)
-        rows.append(whiten(system.Q) @ sel); rhs.append(np.zeros(q))
-    for k in range(T + 1):
-        Wr = whiten(system.R)
-        rows.append(Wr @ system.C @ Sx[k * n:(k + 1) * n])
-        rhs.append(Wr @ (ys[k] - system.C @ off[k * n:(k + 1) * n]))
-    z = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
-    return Sx[-n:] @ z + off[-n:]
 
 
 def test_time_varying_filter_is_the_least_squares_estimate_of_eq_3_6():

@@ -52,7 +52,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.theory.kalman import KalmanFilter, LinearSystem
+from companion.theory.kalman import KalmanFilter, LinearSystem, finite
 from companion.theory.mhe import Constraints, MovingHorizonEstimator, Polyhedron
 
 EstimatorKind = Literal["mhe", "kf"]
@@ -127,7 +127,8 @@ class WindEstimate:
     wind_ned: (3,) m/s blowing towards (down component assumed 0); cov_ned: (3, 3) m^2/s^2;
     status: "waiting" (no fix yet), "optimal", "fallback" (MHE solver failed: the unconstrained,
     Kalman-equivalent update was used), "predicted" (no fix: held, covariance widened);
-    method: how the MHE step was solved (or "kf", "predict"); solve_time_s: wall-clock s;
+    method: how the MHE step was solved (or "kf"; "predict", "gated", "rejected" when
+    predicted: a missed, a roll-gated or a non-finite fix); solve_time_s: wall-clock s;
     steps: estimator steps taken; dropped: GNSS periods predicted without a fix;
     airspeed_mps, alpha_rad: the window's airspeed and solved angle of attack (triangle);
     state: the estimator's state vector (the model's order), for logs.
@@ -394,7 +395,7 @@ class _Diagnostics:
     steps: int = 0
     dropped: int = 0
     fallbacks: int = 0
-    rejected: int = 0   # fixes or samples with non-finite values, ignored
+    rejected: int = 0   # fixes or samples with non-finite values (or means), ignored
     gated: int = 0      # fixes skipped in roll manoeuvres (gate_roll_rate)
 
 
@@ -406,7 +407,9 @@ class WindEstimator:
     model also needs :meth:`on_controls` (the actuator commands sent) and the body rates in
     :meth:`on_attitude`, and ``linear_model`` (a ``contract.linear_model.LinearModel``).
     The latest output is :attr:`estimate`; :meth:`wind_body` gives the body-axis wind the MPC's
-    G wants. Non-finite inputs are counted in ``diagnostics.rejected`` and ignored.
+    G wants. Non-finite inputs are counted in ``diagnostics.rejected`` and ignored, and so is
+    a fix whose measurement comes out non-finite from finite samples (their window means
+    overflow): it is predicted through like a dropout, so no NaN reaches the estimator.
     """
 
     def __init__(self, config: WindConfig | None = None, *, linear_model=None,
@@ -543,7 +546,7 @@ class WindEstimator:
         self._restart = True     # the filter restarts from (x, P) when fixes return
         if method == "gated":
             self.diagnostics.gated += 1
-        else:
+        elif method == "predict":
             self.diagnostics.dropped += 1
         self._publish(self._t_step, "predicted", method, 0.0)
 
@@ -587,6 +590,11 @@ class WindEstimator:
             self._predict(means.inputs, "gated")   # a roll manoeuvre: sideslip, not wind
             return
         y, alpha = self.model.measurement(fix, means)
+        if not finite(y):   # finite samples whose window means overflow: no measurement
+            self.diagnostics.rejected += 1
+            self._t_step = fix.t_meas
+            self._predict(means.inputs, "rejected")
+            return
         t0 = time.perf_counter()
         status, method = self._update(y, means.inputs)
         self._t_step = fix.t_meas

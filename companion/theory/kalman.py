@@ -166,7 +166,8 @@ def steady_smoothed_covariance(system: LinearSystem, N: int,
 
 @dataclass(frozen=True)
 class KalmanEstimate:
-    """One filter output at time k: x(k|k) and P(k|k), the prior x(k|k-1), P(k|k-1), the gain."""
+    """One filter output at time k: x(k|k) and P(k|k), the prior x(k|k-1), P(k|k-1), the gain;
+    for a rejected y(k), x(k|k) = x(k|k-1) and P(k|k) = P(k|k-1)."""
 
     x: np.ndarray
     P: np.ndarray
@@ -174,6 +175,7 @@ class KalmanEstimate:
     P_pred: np.ndarray
     K: np.ndarray
     innovation: np.ndarray
+    rejected: bool = False   # y(k) was not finite: no correction (K = 0, innovation NaN)
 
 
 class KalmanFilter:
@@ -183,6 +185,10 @@ class KalmanFilter:
     the a-priori x(0|-1), P(0|-1)), then correct with y(k). ``u_meas`` is the input in effect
     when y(k) was taken, for the feedthrough D (defaults to ``u_prev``).
     With ``steady=True`` the covariance stays at the DARE solution and the gain is constant.
+
+    Bad values are counted and ignored: a y(k) with a non-finite entry is a missing measurement
+    (no correction, x(k|k) = x(k|k-1); counted in ``rejected``), a non-finite input is replaced
+    by the last finite one (zero-order hold; counted in ``inputs_held``).
     """
 
     def __init__(self, system: LinearSystem, x0, P0=None, *, steady: bool = False) -> None:
@@ -199,20 +205,39 @@ class KalmanFilter:
             self.P = _as_matrix("P0", P0, (system.n, system.n))
         self._is_prior = True  # x, P currently hold x(k|k-1), P(k|k-1)
         self.k = -1
+        self._inputs = HeldInput(system.m)
+        self.rejected = 0
+
+    @property
+    def inputs_held(self) -> int:
+        """Inputs with a non-finite entry, replaced by the last finite one."""
+        return self._inputs.held
 
     def predict(self, u=None) -> None:
         """Time update: x(k+1|k) = A x(k|k) + B u(k), P(k+1|k) = A P A' + G Q G' (eq. 3.4)."""
+        self._predict(self._inputs(u))
+
+    def _predict(self, u: np.ndarray) -> None:
         s = self.system
-        u = _input(u, s.m)
         self.x = s.A @ self.x + s.B @ u
         self.P = self._ss.P_pred.copy() if self.steady else predict_covariance(self.P, s.A, self._GQG)
         self._is_prior = True
 
     def correct(self, y, u_meas=None) -> KalmanEstimate:
         """Measurement update with y(k) (eq. 3.4); returns the a-posteriori estimate."""
+        return self._correct(y, self._inputs(u_meas))
+
+    def _correct(self, y, u: np.ndarray) -> KalmanEstimate:
         s = self.system
-        y = np.asarray(y, dtype=float).reshape(s.p) - s.D @ _input(u_meas, s.m)
+        y = np.asarray(y, dtype=float).reshape(s.p)
         x_pred, P_pred = self.x, self.P
+        self._is_prior = False
+        self.k += 1
+        if not finite(y):
+            self.rejected += 1
+            return KalmanEstimate(x_pred.copy(), P_pred.copy(), x_pred.copy(), P_pred.copy(),
+                                  np.zeros((s.n, s.p)), np.full(s.p, np.nan), True)
+        y = y - s.D @ u
         if self.steady:
             K, P = self._ss.K, self._ss.P_filt.copy()
         else:
@@ -220,18 +245,37 @@ class KalmanFilter:
             P = _sym(P_pred - K @ s.C @ P_pred)
         e = y - s.C @ x_pred
         self.x, self.P = x_pred + K @ e, P
-        self._is_prior = False
-        self.k += 1
         return KalmanEstimate(self.x.copy(), P.copy(), x_pred.copy(), P_pred.copy(), K, e)
 
     def step(self, y, u_prev=None, u_meas=None) -> KalmanEstimate:
         """Predict with u(k-1) (unless this is the first measurement) and correct with y(k)."""
+        u = self._inputs(u_prev)
         if not self._is_prior:
-            self.predict(u_prev)
-        return self.correct(y, u_prev if u_meas is None else u_meas)
+            self._predict(u)
+        return self._correct(y, u if u_meas is None else self._inputs(u_meas))
 
 
-def _input(u, m: int) -> np.ndarray:
-    if u is None:
-        return np.zeros(m)
-    return np.asarray(u, dtype=float).reshape(m)
+def finite(v: np.ndarray) -> bool:
+    """True if every entry of the float array ``v`` is finite."""
+    return bool(np.isfinite(v).all())
+
+
+class HeldInput:
+    """Inputs u as m-vectors (None: zero), a non-finite one replaced by the last finite one
+    (zero-order hold; zero before any) and counted in ``held``: bad input never reaches a state."""
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.last = np.zeros(m)
+        self.held = 0
+
+    def __call__(self, u) -> np.ndarray:
+        if u is None:
+            u = np.zeros(self.m)
+        else:
+            u = np.asarray(u, dtype=float).reshape(self.m)
+            if not finite(u):
+                self.held += 1
+                return self.last
+        self.last = u.copy()   # the caller may reuse its array
+        return u

@@ -42,9 +42,9 @@ from typing import Literal
 import numpy as np
 from scipy.linalg import lapack
 
-from companion.theory.kalman import (LinearSystem, ModelError, correct_covariance,
-                                     predict_covariance, smoothed_covariance, steady_state,
-                                     steady_smoothed_covariance)
+from companion.theory.kalman import (HeldInput, LinearSystem, ModelError, correct_covariance,
+                                     finite, predict_covariance, smoothed_covariance,
+                                     steady_state, steady_smoothed_covariance)
 
 ArrivalKind = Literal["smoothed", "filtered"]
 _FEAS_TOL = 1e-9   # constraint violation accepted as satisfied (absolute, in the constraint's units)
@@ -104,8 +104,10 @@ class MHEResult:
     x: estimate x(T|T); x_window (L+1, n), w (L, q), v (L+1, p) the window optimiser;
     P: the Riccati covariance P(T|T) (exact for the unconstrained problem, a guide otherwise);
     arrival_P: the covariance whose inverse weights the prior (P0 while T <= N);
-    status: "optimal" or "fallback"; method: "unconstrained", "active-set", "piqp", "explicit";
-    reason: why a fallback happened ("" otherwise); solve_time in seconds (wall clock).
+    status: "optimal", "fallback" or "rejected" (y(T) was not finite: x is the prediction
+    through the sample, x_window that one state, w and v empty); method: "unconstrained",
+    "active-set", "piqp", "explicit" ("predict" when rejected); reason: why a fallback or a
+    rejection happened ("" otherwise); solve_time in seconds (wall clock).
     """
 
     T: int
@@ -457,6 +459,14 @@ class MovingHorizonEstimator:
     ``backend``: "sparse" (default, measured faster: the uncondensed window on piqp's sparse
     interface) or "dense" (the condensed QP on piqp's dense interface); ``warm_start=False`` skips the
     shifted-active-set guess (every window with a violated constraint goes to piqp).
+
+    Bad values are counted and ignored, never enter the window: a y(T) with a non-finite entry
+    is a missing measurement (counted in ``rejected``): the estimate is predicted through it,
+    x = A x + B u, P = A P A' + G Q G' (eq. 3.4 without the correction), and the next finite
+    measurement starts the window again from that prediction (``restart``; eq. 3.6 with the
+    predicted prior, so the unconstrained estimate is the Kalman filter's with that sample
+    missing). A non-finite input (u_prev or u_meas) is replaced by the last finite one
+    (zero-order hold; counted in ``inputs_held``), whether D is zero or not.
     """
 
     def __init__(self, system: LinearSystem, N: int, x0, P0=None, *,
@@ -499,6 +509,14 @@ class MovingHorizonEstimator:
         self._active_L = 0
         self.explicit = None  # an ExplicitMHE used for full windows, if set
         self.last_theta: np.ndarray | None = None
+        self._inputs = HeldInput(system.m)
+        self._gap: tuple[np.ndarray, np.ndarray] | None = None   # (x, P) at a rejected sample
+        self.rejected = 0
+
+    @property
+    def inputs_held(self) -> int:
+        """Inputs with a non-finite entry, replaced by the last finite one."""
+        return self._inputs.held
 
     def restart(self, x0, P0=None) -> None:
         """Start again at T = -1 from the a-priori x(0) ~ N(x0, P0) (eq. 3.6), e.g. after a gap
@@ -517,6 +535,7 @@ class MovingHorizonEstimator:
             buf.clear()
         self._next_start, self._active, self._active_L = None, None, 0
         self.last_theta = None
+        self._gap = None
 
     # -- bookkeeping -----------------------------------------------------------------------
     def _set_prior(self, P0) -> None:
@@ -609,6 +628,13 @@ class MovingHorizonEstimator:
         t0 = time.perf_counter()
         s = self.system
         n, _, q, p = self._dims
+        y = np.asarray(y, dtype=float).reshape(p)
+        u_prev = self._inputs(u_prev)
+        if not finite(y):
+            return self._skip(u_prev, t0)
+        if self._gap is not None:
+            self._resume(u_prev)
+        u_meas = u_prev if u_meas is None else self._inputs(u_meas)
         L, theta, P, smoothed = self._ingest(y, u_prev, u_meas)
         stage = self._stage(L, P, smoothed)
         z = None
@@ -628,24 +654,50 @@ class MovingHorizonEstimator:
             self._next_start = X[1].copy()
         self._x_hist.append(X[-1].copy())
         del self._x_hist[:-(self.N + 2)]
-        P_now = self._ss.P_filt if self.steady_weights and self.T > self.N else self._P_filt[-1]
         return MHEResult(self.T, X[-1].copy(), X, z[n:].reshape(L, q), Vres,
-                         P_now.copy(), np.array(P, copy=True), status, method,
+                         self._P_now().copy(), np.array(P, copy=True), status, method,
                          reason, time.perf_counter() - t0, outside)
 
-    def _ingest(self, y, u_prev, u_meas):
-        """Advance T, buffer y(T) - D u and u(T-1), run the Riccati recursion; return
+    def _P_now(self) -> np.ndarray:
+        """P(T|T): the DARE's once the window is full with steady weights, else the recursion's."""
+        return self._ss.P_filt if self.steady_weights and self.T > self.N else self._P_filt[-1]
+
+    def _skip(self, u_prev: np.ndarray, t0: float) -> MHEResult:
+        """A rejected (non-finite) y: predict x and P through the sample (eq. 3.4 without the
+        correction) from the last estimate, or from the prior of x(0) before the first."""
+        self.rejected += 1
+        s, (n, _, q, p) = self.system, self._dims
+        if self._gap is not None:
+            x, P = self._gap
+        elif self.T >= 0:
+            x, P = self._x_hist[-1], self._P_now()
+        else:   # no sample since the (re)start: x0, P0 are this sample's prior already
+            x, P = None, None
+        if x is None:
+            x, P = self.x0, self.P0
+        else:
+            x, P = s.A @ x + s.B @ u_prev, predict_covariance(P, s.A, self._GQG)
+        self._gap = (x, P)
+        return MHEResult(self.T, x.copy(), x.reshape(1, n).copy(), np.zeros((0, q)),
+                         np.zeros((0, p)), P.copy(), P.copy(), "rejected", "predict",
+                         "non-finite measurement", time.perf_counter() - t0)
+
+    def _resume(self, u_prev: np.ndarray) -> None:
+        """The first finite y after rejected ones: restart from the prediction through the gap."""
+        x, P = self._gap
+        s = self.system
+        self.restart(s.A @ x + s.B @ u_prev, predict_covariance(P, s.A, self._GQG))
+
+    def _ingest(self, y: np.ndarray, u_prev: np.ndarray, u_meas: np.ndarray):
+        """Advance T, buffer y(T) - D u_meas and u(T-1), run the Riccati recursion; return
         (L, theta, arrival P, smoothed?) of the new window."""
-        _, m, _, p = self._dims
         self.T += 1
-        u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, float).reshape(m)
         if self.T > 0:
             self._U.append(u_prev)
         if self._feedthrough:
-            u_meas = u_prev if u_meas is None else np.asarray(u_meas, float).reshape(m)
-            self._Y.append(np.asarray(y, dtype=float).reshape(p) - self.system.D @ u_meas)
+            self._Y.append(y - self.system.D @ u_meas)
         else:   # a copy: the caller's array may change after the step
-            self._Y.append(np.array(y, dtype=float).reshape(p))
+            self._Y.append(y.copy())
         self._advance_riccati()
         L = min(self.T, self.N)
         xbar, P, smoothed = self._prior()
