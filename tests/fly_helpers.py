@@ -10,6 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_MISSION = ROOT / "missions" / "default.waypoints"
 FLY_TIMEOUT_S = 900
+#: wall-clock guard of killed_flight's wait for a flush (one a second): only a hang trips it
+FLUSH_GUARD_S = 60.0
 
 
 @dataclass
@@ -47,9 +49,10 @@ def actuator_frames(log: Path) -> list[bytes]:
 def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
                   kill_after_ms: int) -> tuple[Path, int]:
     """Fly the default mission with a real bridge/companion pair (``mpflight.harness``), SIGKILL
-    the companion once the GCS has seen ``kill_after_ms`` of simulation time and 1.5 s of wall
-    time more (the logger flushes every second of wall time). Returns (its log, the sim time in
-    ms the GCS had seen).
+    the companion once the GCS has seen ``kill_after_ms`` of simulation time and the log, read
+    while it is written, holds that time (the logger flushes every second of wall time; waiting
+    for the flush itself, not a fixed wall time, holds on a loaded machine). Returns (its log,
+    the sim time in ms the GCS had seen).
 
     ``start_mission``: upload, arm and start the mission; else the aircraft loiters at its start
     without a mission."""
@@ -57,6 +60,7 @@ def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
     import signal
     import time
 
+    from companion.logread import open_log
     from mpflight.harness import start_sitl
 
     with start_sitl(wind=wind, seed=seed, log=tmp / "k.mcap") as gcs:
@@ -67,9 +71,11 @@ def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
         gcs.wait_message("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= kill_after_ms,
                          timeout=kill_after_ms / 1000.0 + 5.0, what="the flight got going")
         seen_ms = int(gcs.sim_time_s * 1000.0)
-        t_seen = time.monotonic()
-        while time.monotonic() - t_seen < 1.5:     # wall time: the logger's flush period
-            gcs.client.poll(0.1)
+        deadline = time.monotonic() + FLUSH_GUARD_S
+        while (open_log(gcs.log).info.end_time_ns or 0) < seen_ms * 1_000_000:
+            assert time.monotonic() < deadline, \
+                f"{gcs.log} did not reach {seen_ms} ms within {FLUSH_GUARD_S} s: no flush"
+            gcs.client.poll(0.2)
         os.kill(gcs.pair.companion.proc.pid, signal.SIGKILL)
         gcs.pair.companion.proc.wait(10)
     return gcs.log, seen_ms

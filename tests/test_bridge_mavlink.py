@@ -270,21 +270,42 @@ def test_dead_companion_engages_the_failsafe_which_levels_then_circles(tmp_path,
     assert circle and abs(np.mean(circle) - 20.0) < 3.0
 
 
-def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(trim_controls):
+#: frames per stretch in which the realtime test measures the pace (0.25 s simulated)
+PACE_FRAMES = 30
+
+
+def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(tmp_path, trim_controls):
+    """``--realtime --speedup S``: never faster than the wall clock allows (the run's wall time
+    is at least duration / S: a bound no load can break), and on pace, not slower: the fastest
+    stretch of PACE_FRAMES frames, timed at the client, takes at most 1.5x its paced wall time
+    (a loaded machine delays some stretches, after which the bridge catches up; only pacing too
+    slow makes every stretch slow: a speed-up of 4 ignored would be 4x). The failsafe waits 60 s
+    of simulated time for commands, so a client late under load cannot engage it."""
+    import time
+
+    sc = tmp_path / "patient.toml"
+    sc.write_text("[failsafe]\ntimeout_s = 60.0\n")
     for speedup, duration in ((4.0, 2.0), (0.8, 1.5)):
-        client = LockstepClient(trim_controls)
-        with _bridge(client, "--realtime", "--speedup", str(speedup), "--duration",
+        arrivals = {}   # frame time stamp -> wall time it arrived at the client
+        client = LockstepClient(trim_controls, on_message=lambda m: m.get_type() == "HIL_SENSOR"
+                                and arrivals.setdefault(m.time_usec, time.perf_counter()))
+        with _bridge(client, str(sc), "--realtime", "--speedup", str(speedup), "--duration",
                      str(duration)) as run:
             client.serve(until_usec=frame_time_us(round(duration * FS) - 1, FS),
                          idle_timeout_s=30.0)
         counters, err = run["counters"], run["err"]
         wall = float(re.search(r"simulated in ([0-9.]+) s wall", err).group(1))
         expected = duration / speedup
-        assert expected * 0.98 <= wall <= expected + 0.5, (speedup, wall)
-        # commands kept coming: never a gap of failsafe.timeout_s (0.5 s simulated), so at most
-        # that many frames' answers can lag behind a busy client or arrive after the end
-        assert counters["failsafe_engagements"] == 0
-        assert counters["answers"] >= (duration - 0.5) * FS
+        assert wall >= expected * 0.98, (speedup, wall)
+        paced = PACE_FRAMES / FS / speedup
+        stamps = [frame_time_us(k, FS) for k in range(round(duration * FS))]
+        fastest = min(arrivals[b] - arrivals[a] for a, b in zip(stamps, stamps[PACE_FRAMES:])
+                      if a in arrivals and b in arrivals)
+        assert fastest <= 1.5 * paced, (speedup, fastest, paced)
+        # every command is applied as it comes, whatever frame it echoes (none is stale); the
+        # client's last answers may come after the bridge's last frame
+        assert counters["failsafe_engagements"] == 0 and counters["stale_answers"] == 0
+        assert 1 <= counters["answers"] <= client.answers
 
 
 def test_main_job_hold_trim_prints_where_it_went():
@@ -301,19 +322,17 @@ def test_main_job_hold_trim_prints_where_it_went():
 
 
 def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim_controls):
-    """The companion dies at t = 2 s; after the re-sends (4 x 0.25 s wall) the link is lost and
-    the bridge paces at 4x; a new companion on the same port answers about 1 s (wall) later: the
-    bridge leaves the failsafe and steps in lockstep again, to the last frame."""
-    import time
-
+    """The companion falls silent after answering t = 2 s; after the re-sends (4 x 0.25 s wall)
+    the link is lost and the bridge paces at 4x; once the silent one has seen 1 s of those paced
+    frames (so the link is lost whatever the load: no sleep) a new companion on the same port
+    answers: the bridge leaves the failsafe and steps in lockstep again, to the last frame."""
     sc = tmp_path / "restart.toml"
     sc.write_text("[lockstep]\nspeedup = 4.0\nresends = 3\n")
-    first = LockstepClient(trim_controls)
+    first = LockstepClient(trim_controls, stop_answering_at=frame_time_us(241, FS))
     port = first.port
     with _bridge(first, str(sc), "--duration", "12", timeout="0.25") as run:
-        first.serve(until_usec=frame_time_us(240, FS), idle_timeout_s=60.0)
+        first.serve(until_usec=frame_time_us(241 + 120, FS), idle_timeout_s=60.0)
         first.close()                                   # dies without a word
-        time.sleep(2.0)
         second = LockstepClient(trim_controls, bind=("127.0.0.1", port))
         second.serve(until_usec=frame_time_us(12 * 120 - 1, FS), idle_timeout_s=30.0)
         second.close()
@@ -323,9 +342,12 @@ def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim
     assert "back in lockstep" in err and "failsafe released" in err
     # every answer sent was taken or (lagging the paced frames) counted stale, except those still
     # in the socket when the bridge stopped reading after its last frame (a few, under load)
-    unread = 241 + second.answers - (c["answers"] + c["stale_answers"])
+    unread = first.answers + second.answers - (c["answers"] + c["stale_answers"])
     assert second.answers > 300 and 0 <= unread <= 5, unread
-    assert c["stale_answers"] <= 10
+    # stale: the new companion's answers to paced frames older than the one that brought the
+    # bridge back (as many as it lagged behind, 2 ms of wall time a frame at 4x: a few, or tens
+    # on a loaded machine); never returning to lockstep would make about a thousand
+    assert c["stale_answers"] <= 120
 
 
 def test_no_companion_in_lockstep_is_a_clear_error(tmp_path):

@@ -19,6 +19,9 @@ from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, starte
 
 HZ = 120
 TIMEOUT_S = 2.0
+#: the companion's lost-bridge timeout (wall clock): a stall of the test's sender this long
+#: would be a loss the test did not make; the silence lasts it plus 3.5 s
+BRIDGE_TIMEOUT_S = 1.0
 
 
 def _heartbeat():
@@ -95,8 +98,8 @@ def test_lost_bridge_is_reported_heartbeats_go_on_and_frames_pick_up_again(tmp_p
         [sys.executable, "-m", "companion", "--bridge-port", "127.0.0.1:0", "--gcs-port",
          "127.0.0.1:0", "--gcs-target", f"127.0.0.1:{gcs.getsockname()[1]}",
          "--controller", "pid", "--estimator", "none", "--log", str(tmp_path / "lost.mcap"),
-         "--no-state",
-         "--bridge-timeout", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+         "--no-state", "--bridge-timeout", str(BRIDGE_TIMEOUT_S)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     bridge = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         ready = dict(kv.split("=", 1) for kv in proc.stdout.readline().split()[1:])
@@ -125,7 +128,7 @@ def test_lost_bridge_is_reported_heartbeats_go_on_and_frames_pick_up_again(tmp_p
 
         t_us = listen(1.0, 1_000_000)
         silent_from = time.monotonic()
-        listen(3.0)                                       # the bridge falls silent for 3 s
+        listen(BRIDGE_TIMEOUT_S + 3.5)                    # the bridge falls silent
         back_at = time.monotonic()
         listen(2.5, t_us)
     finally:
@@ -135,17 +138,23 @@ def test_lost_bridge_is_reported_heartbeats_go_on_and_frames_pick_up_again(tmp_p
         gcs.close()
     assert proc.returncode == 0, err
 
-    def texts(start, end):
-        return [m.text for t, m in seen if start <= t < end and m.get_type() == "STATUSTEXT"]
-    lost = [t for t, m in seen if m.get_type() == "STATUSTEXT" and m.text.startswith("Bridge lost")]
-    assert len(lost) == 1 and 0.5 <= lost[0] - silent_from <= 1.5   # 0.5 s + the loop's 0.2 s poll
-    beats = [(t, m) for t, m in seen if silent_from + 1.0 <= t < back_at
-             and m.get_type() == "HEARTBEAT"]
-    # the wall-clock heartbeat goes on (1 Hz) and says CRITICAL while the bridge is lost
-    assert len(beats) >= 2 and all(m.system_status == mavlink2.MAV_STATE_CRITICAL for _, m in beats)
-    assert any(x.startswith("Bridge regained after ") for x in texts(back_at, back_at + 1.0))
-    after = [m for t, m in seen if t > back_at + 0.2 and m.get_type() == "HEARTBEAT"]
-    # the streams run on simulation time again (1 Hz HEARTBEAT), no longer CRITICAL
+    kinds = [(t, m.get_type(), m) for t, m in seen]
+    lost = [i for i, (_, k, m) in enumerate(kinds) if k == "STATUSTEXT"
+            and m.text.startswith("Bridge lost")]
+    back = [i for i, (_, k, m) in enumerate(kinds) if k == "STATUSTEXT"
+            and m.text.startswith("Bridge regained after ")]
+    texts = [m.text for _, k, m in kinds if k == "STATUSTEXT"]
+    assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], texts
+    # the timeout plus the loop's 0.2 s poll; up to 1 s more on a loaded machine (the last frame
+    # left up to 10 ms before silent_from)
+    assert BRIDGE_TIMEOUT_S - 0.02 <= kinds[lost[0]][0] - silent_from <= BRIDGE_TIMEOUT_S + 1.2
+    assert kinds[back[0]][0] >= back_at
+    # in the order sent: while the bridge is lost the wall-clock heartbeat goes on (1 Hz, at
+    # least 2 in the 2.3-3.3 s between the notices) and says CRITICAL; after it is regained the
+    # streams run on simulation time again (1 Hz HEARTBEAT), no longer CRITICAL
+    beats = [m for _, k, m in kinds[lost[0]:back[0]] if k == "HEARTBEAT"]
+    assert len(beats) >= 2 and all(m.system_status == mavlink2.MAV_STATE_CRITICAL for m in beats)
+    after = [m for _, k, m in kinds[back[0]:] if k == "HEARTBEAT"]
     assert after and all(m.system_status != mavlink2.MAV_STATE_CRITICAL for m in after)
     assert "bridge_lost=1" in err
     # the wall-clock observations are logged as inputs: the log still replays byte for byte

@@ -150,7 +150,7 @@ def test_bad_mission_file_is_refused_before_anything_flies(tmp_path, name, text,
 
 def test_sigkilled_companion_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     """The companion is SIGKILLed mid-flight; the log is read by the streaming reader and holds
-    everything up to the sim time the GCS saw at least 1.5 s of wall time before the kill."""
+    everything up to the sim time the GCS saw before the kill (flushed while it ran)."""
     from companion.logread import open_log, recover
 
     log_path, seen_ms = killed_flight(tmp_path, wind="0@270", seed=1, start_mission=False,
