@@ -7,7 +7,9 @@ mission, and both MCAP logs are readable (the killed one by the streaming reader
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 import time
 
 from mcap.reader import make_reader
@@ -19,6 +21,8 @@ from mpflight.harness import DEFAULT_MISSION
 
 #: "sim_bridge: t=12.342 s: no actuator command for 0.51 s: failsafe engaged (...)"
 FAILSAFE_LINE = re.compile(r"t=([\d.]+) s: no actuator command for ([\d.]+) s: failsafe engaged")
+#: "sim_bridge: frame 4321 (t=36.008 s): no lockstep answer after 20 re-sends; ..."
+LOCKSTEP_TIMEOUT_LINE = re.compile(r"frame (\d+) \(t=([\d.]+) s\): no lockstep answer")
 #: items of the default mission after which the companion is killed (waypoint 2: the 3rd item)
 KILL_AFTER = 2
 
@@ -52,22 +56,30 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     assert (stored["current"], stored["armed"], stored["mode"]) == (KILL_AFTER + 1, True, "AUTO")
     assert len(stored["mission"]) == len(items) and stored["clean_exit"] is False
 
-    gcs.wait_message("ATTITUDE", timeout=1)      # the latest simulated time, just before the kill
-    sim_at_kill = gcs.sim_time_s
+    gcs.wait_message("ATTITUDE", timeout=1)      # a simulated time the companion had reached
+    sim_seen = gcs.sim_time_s
+    # stopped first, the lockstep stands still where the companion stopped answering, whatever
+    # the load (killed at once, the lockstep would run on for as long as the signal took): the
+    # bridge names that frame when it gives up on it (lockstep timeout), then the kill
+    os.kill(gcs.pids[0], signal.SIGSTOP)
+    frame, stood_t = _wait_bridge_line(gcs.pair, LOCKSTEP_TIMEOUT_LINE, wall_s=60).groups()
     gcs.kill_companion()
     m = _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20)
     engaged_t, silent_s = float(m.group(1)), float(m.group(2))
     # the bridge waited 0.5 s of simulated time (its failsafe.timeout_s) after the last command
     assert silent_s <= 1.0
-    # ... and that last command was the killed companion's: sent after the last telemetry seen
-    # (ATTITUDE at 10 Hz), and before the lockstep ran on for long (a loaded machine may delay
-    # the kill by some tens of ms of wall time, several simulated frames at lockstep speed)
-    assert sim_at_kill - 0.2 <= engaged_t - silent_s <= sim_at_kill + 1.0
+    # ... and that last command was the stopped companion's answer to the frame before the one
+    # the bridge stood at (t to 3 decimals, the silence to 2), after the telemetry the GCS saw
+    k = int(frame)
+    last_command_t = float(stood_t) * (k - 1) / k
+    assert abs((engaged_t - silent_s) - last_command_t) <= 0.006, (engaged_t, silent_s, stood_t)
+    assert sim_seen <= float(stood_t)
     first_log = gcs.log
     wall_kill = time.monotonic()
 
     gcs.restart_companion()
-    print(f"killed at sim {sim_at_kill:.2f} s; bridge failsafe engaged at t={engaged_t:.3f} s, "
+    print(f"stopped at sim {last_command_t:.3f} s (the GCS saw {sim_seen:.2f} s), killed; "
+          f"bridge failsafe engaged at t={engaged_t:.3f} s, "
           f"{silent_s:.2f} s after the last command; new companion ready after "
           f"{time.monotonic() - wall_kill:.1f} s wall")
     cur = gcs.wait_message("MISSION_CURRENT", timeout=10, what="MISSION_CURRENT after restart")
