@@ -166,16 +166,30 @@ def test_sigkilled_companion_leaves_a_log_readable_up_to_its_last_second(tmp_pat
         assert make_reader(f).get_summary() is not None
 
 
-def _processes_mentioning(text: str) -> list[int]:
-    pids = []
+def _processes_mentioning(text: str) -> dict[int, list[str]]:
+    """pid -> argv of every process whose command line mentions ``text``."""
+    found = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
-                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                    pids.append(int(d.name))
+                argv = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
             except OSError:
                 continue
-    return pids
+            if any(text in a for a in argv):
+                found[int(d.name)] = argv
+    return found
+
+
+def _modules(procs: dict[int, list[str]]) -> set[str]:
+    """The modules run (``python -m NAME``): a child forked but not yet exec'd still shows
+    its parent's command line, so counting processes would see the bridge before it runs."""
+    return {argv[argv.index("-m") + 1] for argv in procs.values() if "-m" in argv[:-1]}
+
+
+#: wall seconds an interrupted fly may take to end: its pair's stop waits up to
+#: mpflight.pair.STOP_GRACE_S (10 s) three times (the bridge's counters, the bridge, the
+#: companion) before SIGKILLs, on a loaded machine: only a hang takes longer
+INTERRUPTED_EXIT_S = 120.0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -186,20 +200,27 @@ def test_interrupted_fly_leaves_no_process_behind(tmp_path, sig):
     log = tmp_path / f"int{int(sig)}.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "mpflight", "fly", "--log", str(log)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    everyone = {"mpflight", "companion", "sim_bridge"}
     deadline = time.monotonic() + 60
-    while len(_processes_mentioning(str(tmp_path))) < 3 and time.monotonic() < deadline:
+    while _modules(_processes_mentioning(str(tmp_path))) != everyone and time.monotonic() < deadline:
         time.sleep(0.1)      # waiting for process start-up (wall time), not for the simulation
-    if len(_processes_mentioning(str(tmp_path))) < 3:
+    if _modules(_processes_mentioning(str(tmp_path))) != everyone:
         proc.kill()
         pytest.fail(f"fly, companion and bridge are not all running: {proc.communicate()[1][-2000:]}")
     proc.send_signal(sig)
-    proc.wait(30)
+    try:
+        _, err = proc.communicate(timeout=INTERRUPTED_EXIT_S)
+    except subprocess.TimeoutExpired:
+        left = _processes_mentioning(str(tmp_path))
+        proc.kill()
+        pytest.fail(f"fly did not end within {INTERRUPTED_EXIT_S:g} s of {sig.name}; running: "
+                    f"{left}; its stderr: {proc.communicate()[1][-3000:]}")
     deadline = time.monotonic() + 20
     while _processes_mentioning(str(tmp_path)) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _processes_mentioning(str(tmp_path)) == []
+    assert _processes_mentioning(str(tmp_path)) == {}
     if sig == signal.SIGINT:
-        assert proc.returncode == 1, "not completed"
+        assert proc.returncode == 1, f"not completed: {err[-2000:]}"
 
 
 @pytest.mark.slow
