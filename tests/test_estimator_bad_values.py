@@ -185,7 +185,8 @@ def test_wind_estimator_rejects_a_fix_whose_measurement_overflows(estimator):
     clean = _fly_straight(estimator, lambda i: 20.0)
     hurt = _fly_straight(estimator, lambda i: 1e308 if 301 <= i <= 309 else 20.0)
     for est in (clean, hurt):
-        assert np.all(np.isfinite(est.estimate.wind_ned)) and np.all(np.isfinite(est.estimate.cov_ned))
+        assert np.all(np.isfinite(est.estimate.wind_ned))
+        assert np.all(np.isfinite(est.estimate.cov_ned))
         assert np.abs(est.estimate.wind_ned[:2] - (-6.0, 6.0)).max() < 0.2, est.estimate.wind_ned
     assert clean.diagnostics.rejected == 0 and hurt.diagnostics.rejected >= 1
     assert hurt.diagnostics.steps + hurt.diagnostics.rejected == clean.diagnostics.steps

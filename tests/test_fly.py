@@ -202,9 +202,11 @@ def test_interrupted_fly_leaves_no_process_behind(tmp_path, sig):
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     everyone = {"mpflight", "companion", "sim_bridge"}
     deadline = time.monotonic() + 60
-    while _modules(_processes_mentioning(str(tmp_path))) != everyone and time.monotonic() < deadline:
+    def all_running() -> bool:
+        return _modules(_processes_mentioning(str(tmp_path))) == everyone
+    while not all_running() and time.monotonic() < deadline:
         time.sleep(0.1)      # waiting for process start-up (wall time), not for the simulation
-    if _modules(_processes_mentioning(str(tmp_path))) != everyone:
+    if not all_running():
         proc.kill()
         pytest.fail(f"fly, companion and bridge are not all running: {proc.communicate()[1][-2000:]}")
     proc.send_signal(sig)

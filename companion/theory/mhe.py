@@ -667,15 +667,10 @@ class MovingHorizonEstimator:
         correction) from the last estimate, or from the prior of x(0) before the first."""
         self.rejected += 1
         s, (n, _, q, p) = self.system, self._dims
-        if self._gap is not None:
-            x, P = self._gap
-        elif self.T >= 0:
-            x, P = self._x_hist[-1], self._P_now()
-        else:   # no sample since the (re)start: x0, P0 are this sample's prior already
-            x, P = None, None
-        if x is None:
+        if self._gap is None and self.T < 0:   # none since the (re)start: x0, P0 are its prior
             x, P = self.x0, self.P0
         else:
+            x, P = self._gap or (self._x_hist[-1], self._P_now())
             x, P = s.A @ x + s.B @ u_prev, predict_covariance(P, s.A, self._GQG)
         self._gap = (x, P)
         return MHEResult(self.T, x.copy(), x.reshape(1, n).copy(), np.zeros((0, q)),
