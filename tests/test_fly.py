@@ -198,8 +198,11 @@ def test_interrupted_fly_leaves_no_process_behind(tmp_path, sig):
     import subprocess
 
     log = tmp_path / f"int{int(sig)}.mcap"
+    # SIGINT as a terminal's Ctrl-C delivers it: a test run started in the background by a
+    # script (a CI job) inherits SIGINT ignored, and so would fly, which then flies on
     proc = subprocess.Popen([sys.executable, "-m", "mpflight", "fly", "--log", str(log)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     everyone = {"mpflight", "companion", "sim_bridge"}
     deadline = time.monotonic() + 60
     def all_running() -> bool:
