@@ -150,7 +150,7 @@ def test_bad_mission_file_is_refused_before_anything_flies(tmp_path, name, text,
 
 def test_sigkilled_companion_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     """The companion is SIGKILLed mid-flight; the log is read by the streaming reader and holds
-    everything up to the sim time the GCS saw at least 1.5 s of wall time before the kill."""
+    everything up to the sim time the GCS saw before the kill (flushed while it ran)."""
     from companion.logread import open_log, recover
 
     log_path, seen_ms = killed_flight(tmp_path, wind="0@270", seed=1, start_mission=False,
@@ -166,16 +166,30 @@ def test_sigkilled_companion_leaves_a_log_readable_up_to_its_last_second(tmp_pat
         assert make_reader(f).get_summary() is not None
 
 
-def _processes_mentioning(text: str) -> list[int]:
-    pids = []
+def _processes_mentioning(text: str) -> dict[int, list[str]]:
+    """pid -> argv of every process whose command line mentions ``text``."""
+    found = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
-                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                    pids.append(int(d.name))
+                argv = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
             except OSError:
                 continue
-    return pids
+            if any(text in a for a in argv):
+                found[int(d.name)] = argv
+    return found
+
+
+def _modules(procs: dict[int, list[str]]) -> set[str]:
+    """The modules run (``python -m NAME``): a child forked but not yet exec'd still shows
+    its parent's command line, so counting processes would see the bridge before it runs."""
+    return {argv[argv.index("-m") + 1] for argv in procs.values() if "-m" in argv[:-1]}
+
+
+#: wall seconds an interrupted fly may take to end: its pair's stop waits up to
+#: mpflight.pair.STOP_GRACE_S (10 s) three times (the bridge's counters, the bridge, the
+#: companion) before SIGKILLs, on a loaded machine: only a hang takes longer
+INTERRUPTED_EXIT_S = 120.0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -184,22 +198,34 @@ def test_interrupted_fly_leaves_no_process_behind(tmp_path, sig):
     import subprocess
 
     log = tmp_path / f"int{int(sig)}.mcap"
+    # SIGINT as a terminal's Ctrl-C delivers it: a test run started in the background by a
+    # script (a CI job) inherits SIGINT ignored, and so would fly, which then flies on
     proc = subprocess.Popen([sys.executable, "-m", "mpflight", "fly", "--log", str(log)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    everyone = {"mpflight", "companion", "sim_bridge"}
     deadline = time.monotonic() + 60
-    while len(_processes_mentioning(str(tmp_path))) < 3 and time.monotonic() < deadline:
+    def all_running() -> bool:
+        return _modules(_processes_mentioning(str(tmp_path))) == everyone
+    while not all_running() and time.monotonic() < deadline:
         time.sleep(0.1)      # waiting for process start-up (wall time), not for the simulation
-    if len(_processes_mentioning(str(tmp_path))) < 3:
+    if not all_running():
         proc.kill()
         pytest.fail(f"fly, companion and bridge are not all running: {proc.communicate()[1][-2000:]}")
     proc.send_signal(sig)
-    proc.wait(30)
+    try:
+        _, err = proc.communicate(timeout=INTERRUPTED_EXIT_S)
+    except subprocess.TimeoutExpired:
+        left = _processes_mentioning(str(tmp_path))
+        proc.kill()
+        pytest.fail(f"fly did not end within {INTERRUPTED_EXIT_S:g} s of {sig.name}; running: "
+                    f"{left}; its stderr: {proc.communicate()[1][-3000:]}")
     deadline = time.monotonic() + 20
     while _processes_mentioning(str(tmp_path)) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _processes_mentioning(str(tmp_path)) == []
+    assert _processes_mentioning(str(tmp_path)) == {}
     if sig == signal.SIGINT:
-        assert proc.returncode == 1, "not completed"
+        assert proc.returncode == 1, f"not completed: {err[-2000:]}"
 
 
 @pytest.mark.slow
