@@ -27,6 +27,11 @@ GCS_SYSTEM = 255
 #: wall seconds without an answer before the upload re-sends its last message
 UPLOAD_RESEND_S = 0.5
 GCS_COMPONENT = 190
+#: the socket's receive buffer, bytes: at 60x lockstep the vehicle's telemetry comes at about 1500
+#: datagrams a wall second, and the kernel's default buffer (about 200 small datagrams) would
+#: drop some while the process that polls stalls for 0.1 s on a loaded machine (the kernel caps
+#: it at net.core.rmem_max)
+RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 class GcsError(RuntimeError):
@@ -47,6 +52,7 @@ class GcsClient:
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.sock.bind(self.bind)
         self.sock.setblocking(False)
         self.mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
