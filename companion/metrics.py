@@ -48,8 +48,9 @@ def _rms(x: list[float]) -> float | None:
     return float(math.sqrt(np.mean(np.square(x)))) if x else None
 
 
-def _quat_to_dcm(q: list[float]) -> np.ndarray:
-    """Body-to-NED rotation matrix from a unit quaternion [w, x, y, z]."""
+def _quat_to_dcm(q) -> np.ndarray:
+    """Body-to-NED rotation matrix from a unit quaternion [w, x, y, z]; with four arrays of n
+    (``q`` of shape (4, n)) the n matrices as one (3, 3, n) array."""
     w, x, y, z = q
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -212,7 +213,7 @@ def _violations(reader, truth: list) -> dict[str, int]:
 def _air_angles(truth: list, wind: list) -> tuple[np.ndarray, ...]:
     """(alpha, beta, roll, pitch) in rad of every ``/truth/state`` sample, the wind the latest
     ``/truth/wind`` at or before it (zero before the first). Body axes from the body-to-NED
-    quaternion [w, x, y, z] (the rows of :func:`_quat_to_dcm` transposed, written out)."""
+    quaternion [w, x, y, z] (:func:`_quat_to_dcm` of every sample at once)."""
     q = np.array([st["q"] for _, st in truth], dtype=float)
     v = np.array([st["v_ned_mps"] for _, st in truth], dtype=float)
     if wind:
@@ -220,19 +221,13 @@ def _air_angles(truth: list, wind: list) -> tuple[np.ndarray, ...]:
                             side="right") - 1
         w = np.array([x["wind_ned_mps"] for _, x in wind], dtype=float)[np.maximum(i, 0)]
         v = v - np.where((i >= 0)[:, None], w, 0.0)
-    qw, qx, qy, qz = q.T
-    vn, ve, vd = v.T
-    u = (1 - 2 * (qy * qy + qz * qz)) * vn + 2 * (qx * qy + qw * qz) * ve \
-        + 2 * (qx * qz - qw * qy) * vd
-    vb = 2 * (qx * qy - qw * qz) * vn + (1 - 2 * (qx * qx + qz * qz)) * ve \
-        + 2 * (qy * qz + qw * qx) * vd
-    wb = 2 * (qx * qz + qw * qy) * vn + 2 * (qy * qz - qw * qx) * ve \
-        + (1 - 2 * (qx * qx + qy * qy)) * vd
+    R = _quat_to_dcm(q.T)                            # (3, 3, n): body to NED per sample
+    u, vb, wb = np.einsum("jin,nj->in", R, v)        # R' (v - wind): body axes
     vt = np.maximum(np.sqrt(u * u + vb * vb + wb * wb), 1e-3)
     alpha = np.arctan2(wb, u)
     beta = np.arcsin(np.clip(vb / vt, -1.0, 1.0))
-    roll = np.arctan2(2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
-    pitch = -np.arcsin(np.clip(2 * (qx * qz - qw * qy), -1.0, 1.0))
+    roll = np.arctan2(R[2, 1], R[2, 2])
+    pitch = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
     return alpha, beta, roll, pitch
 
 
