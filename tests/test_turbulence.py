@@ -189,3 +189,20 @@ def test_replans_for_a_stronger_wind_or_a_much_weaker_one_only():
     assert Navigator._wind_replan(nav, (0.0, 6.5))
     assert not Navigator._wind_replan(nav, (10.0, 0.0))     # direction alone: same radius
     assert Navigator._wind_replan(SimpleNamespace(_wind=None), (0.0, 0.0))
+
+
+def test_no_wind_estimate_with_air_data_is_a_calm_climb_rate_feed_forward(autopilot):
+    """Without a wind estimate (the estimator waiting, or a non-finite one dropped) the air data
+    give the air-relative velocity and the wind is calm: the climb-rate feed-forward s is the
+    setpoint's alone, however far the ground speed is from the pitot's (not the pitot-only
+    along-body wind u - V cos(alpha_trim), which gave s = sin(theta) 10 m/s = 2.08 m/s here)."""
+    ap = autopilot
+    t = ap.model.trim
+    x = [t["u"] + 10.0, t["w"], 0.0, t["theta"] + 0.1, 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    accel = (0.0, *ap._air.trim_specific_force)
+    try:
+        _, records = ap.control(x, Setpoint(23.0, 1000.0, climb_rate=0.5), None, 23.0, accel)
+    finally:
+        ap.reset()
+    assert records[0]["controller"] == "mpc_lon"
+    assert records[0]["x"][7] == pytest.approx(-0.5, abs=1e-12)

@@ -81,6 +81,11 @@ class AirData:
         self._inputs = [(b_v[j], b_w[j]) for j in order]
         self._V0 = math.sqrt(self._u0 ** 2 + self._v0 ** 2 + self._w0 ** 2)
 
+    @property
+    def trim_specific_force(self) -> tuple[float, float]:
+        """(f_y, f_z) at trim, m/s^2 body axes: what the accelerometers read there."""
+        return self._f0["v"], self._f0["w"]
+
     def velocity(self, airspeed: float, accel, x: list[float], du: list[float]
                  ) -> list[float] | None:
         """[du_a, dv_a, dw_a] (m/s, deviations from the trim body velocity) or None when the

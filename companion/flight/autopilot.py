@@ -641,8 +641,10 @@ class Autopilot:
         non-finite states replaced by trim, both laws, integrators and counters advanced."""
         if not _all_finite(x):
             x = [v if math.isfinite(v) else t for v, t in zip(x, self._trim_x)]
-        wind = self._wind(x, wind_body, airspeed)
         air = self._air_velocity(x, airspeed, accel)
+        # with air data the pitot's speed is in ``air``; without a wind estimate the wind is
+        # then calm (only its vertical rate is used), not the pitot-only along-body part
+        wind = self._wind(x, wind_body, None if air is not None else airspeed)
         lon_theta, lat_theta = self._mpc_states(x, ref, wind, air)
         lon = self.lon.solve(lon_theta)
         lat = self.lat.solve(lat_theta)
