@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from companion.flight.dubins import Pose
+from companion.flight.dubins import Pose, replan_needed
 from companion.flight.geo import LocalFrame
 from companion.flight.guidance import (GuidanceConfig, GuidanceOutput, LateralConfig,
                                        MissionGuidance, SpeedConfig, airspeed_for_groundspeed)
@@ -207,7 +207,8 @@ class Navigator:
 
     def update(self, dt: float, nav: NavState, wind: tuple[float, float]) -> GuidanceOutput:
         """One guidance step of ``dt`` s: plan if asked (or if the wind changed), then guide."""
-        if self.guidance is not None and self._wind_replan(wind):
+        if self.guidance is not None and replan_needed(self._wind, wind, REPLAN_STRONGER_MPS,
+                                                       REPLAN_WEAKER_MPS):
             self._replan(nav, wind)
         if self._request is not None:
             self._plan(nav, wind)
@@ -219,21 +220,6 @@ class Navigator:
         if self.speed_override is not None:
             out = replace(out, airspeed=self._override_airspeed(out, wind))
         return out
-
-    def _wind_replan(self, wind: tuple[float, float]) -> bool:
-        """True when the plan should follow the wind estimate (north, east m/s): its speed
-        is ``REPLAN_STRONGER_MPS`` above the plan's, or ``REPLAN_WEAKER_MPS`` below it.
-
-        Asymmetric, because the planned geometry depends on the wind only through the turn
-        radius, which a weaker wind leaves flyable, and because in turbulence the estimate's
-        speed wanders by +-2 m/s: a symmetric 1 m/s threshold replanned every 5-10 s in
-        ``missions/windy.toml``, each replan restarting the path from the aircraft, and a
-        replan near a waypoint can add a loop (one leg took 330 s). Now the planned wind
-        ratchets up to the gusty estimate's peaks and stays there."""
-        if self._wind is None:
-            return True
-        change = math.hypot(*wind) - math.hypot(*self._wind)
-        return change > REPLAN_STRONGER_MPS or change < -REPLAN_WEAKER_MPS
 
     def _override_airspeed(self, out: GuidanceOutput, wind: tuple[float, float]) -> float:
         s = self.speed_override

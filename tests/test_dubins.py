@@ -191,7 +191,19 @@ def test_replan_threshold():
     assert not replan_needed((6.0, 0.0), (0.0, 6.0))  # direction alone: same radius
     assert not replan_needed((6.0, 0.0), (6.5, 0.0))
     assert replan_needed((6.0, 0.0), (7.5, 0.0))
-    assert replan_needed((6.0, 0.0), (6.5, 0.0), threshold=0.2)
+    assert replan_needed((6.0, 0.0), (6.5, 0.0), stronger=0.2)
+    assert replan_needed((6.0, 0.0), (5.5, 0.0), stronger=0.2)       # weaker defaults to it
+
+
+def test_replans_for_a_stronger_wind_or_a_much_weaker_one_only():
+    """The Navigator's thresholds: turbulence moves the wind estimate's speed by +-2 m/s; the
+    plan follows a rise of more than 1 m/s (its turns may no longer be flyable) and a fall of
+    more than 3 m/s."""
+    from companion.navigator import REPLAN_STRONGER_MPS, REPLAN_WEAKER_MPS
+    planned = (0.0, 10.0)
+    for new, want in (((0.0, 11.2), True), ((0.0, 10.9), False), ((0.0, 7.5), False),
+                      ((0.0, 6.5), True), ((10.0, 0.0), False)):    # direction alone: same radius
+        assert replan_needed(planned, new, REPLAN_STRONGER_MPS, REPLAN_WEAKER_MPS) is want, new
 
 
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (0.0, -6.0), (10.0, 0.0), (-7.07, 7.07), (0.0, 15.0)])

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -176,19 +175,6 @@ def test_no_air_data_without_the_wind(autopilot):
     x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
     assert off._air_velocity(x, 23.0, (0.0, 0.0, -9.7)) is None
     assert autopilot._air_velocity(x, 23.0, (0.0, 0.0, -9.7)) is not None
-
-
-def test_replans_for_a_stronger_wind_or_a_much_weaker_one_only():
-    """Turbulence moves the wind estimate's speed by +-2 m/s; the plan follows a rise of more
-    than 1 m/s (its turns may no longer be flyable) and a fall of more than 3 m/s."""
-    from companion.navigator import Navigator
-    nav = SimpleNamespace(_wind=(0.0, 10.0))
-    assert Navigator._wind_replan(nav, (0.0, 11.2))
-    assert not Navigator._wind_replan(nav, (0.0, 10.9))
-    assert not Navigator._wind_replan(nav, (0.0, 7.5))
-    assert Navigator._wind_replan(nav, (0.0, 6.5))
-    assert not Navigator._wind_replan(nav, (10.0, 0.0))     # direction alone: same radius
-    assert Navigator._wind_replan(SimpleNamespace(_wind=None), (0.0, 0.0))
 
 
 def test_no_wind_estimate_with_air_data_is_a_calm_climb_rate_feed_forward(autopilot):

@@ -53,15 +53,23 @@ def min_turn_radius(airspeed: float, wind_speed: float, bank_limit: float, g: fl
 
 
 def replan_needed(old_wind: tuple[float, float] | None, new_wind: tuple[float, float],
-                  threshold: float = 1.0) -> bool:
-    """True when the wind speed (m/s, from north/east components) changed by more than ``threshold``.
+                  stronger: float = 1.0, weaker: float | None = None) -> bool:
+    """True when the wind speed (m/s, from north/east components) rose by more than
+    ``stronger`` or fell by more than ``weaker`` (default: ``stronger``).
 
     The planned geometry depends on the wind only through R_min, i.e. through |W|; a change of
-    direction alone leaves it flyable. ``old_wind`` None (nothing planned yet) needs a plan.
+    direction alone leaves it flyable, and so does a weaker wind (the turns are then only wider
+    than needed): hence the two thresholds. Why the Navigator's are asymmetric (1 m/s stronger,
+    3 m/s weaker, ``companion.navigator``): in turbulence the estimate's speed wanders by +-2
+    m/s; a symmetric 1 m/s threshold replanned every 5-10 s in ``missions/windy.toml``, each
+    replan restarting the path from the aircraft, and a replan near a waypoint can add a loop
+    (one leg took 330 s). The planned wind then ratchets up to the gusty estimate's peaks and
+    stays there. ``old_wind`` None (nothing planned yet) needs a plan.
     """
     if old_wind is None:
         return True
-    return abs(math.hypot(*new_wind) - math.hypot(*old_wind)) > threshold
+    change = math.hypot(*new_wind) - math.hypot(*old_wind)
+    return change > stronger or change < -(stronger if weaker is None else weaker)
 
 
 def cross_track_of(p: tuple[float, float], north: float, east: float, heading: float) -> float:
