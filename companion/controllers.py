@@ -37,8 +37,10 @@ class MpcController:
         """Controller hashes, region counts and build times for the log's ``controllers`` record."""
         info = self.autopilot.info
         return {"autopilot": "mpc", "key": info.key, "regions": info.regions,
-                "build_seconds": info.seconds, "built_now": info.built,
-                "config": self.autopilot.config.digest()}
+                "build_seconds": {k: s for k, s in info.seconds.items() if k not in info.reused},
+                "reused": {k: {"from": src, "solve_seconds": info.seconds[k]}
+                           for k, src in info.reused.items()},
+                "built_now": info.built, "config": self.autopilot.config.digest()}
 
     def retune(self, multipliers: dict[str, float]) -> dict[str, str]:
         """The GCS's ``MPC_*`` weight multipliers (``Autopilot.retune``)."""

@@ -401,8 +401,22 @@ def test_a_changed_axis_rebuilds_that_axis_only(tmp_path, capsys):
            f"{first.info.folder.name}: reused" in err
     assert "lat: " in err and "lat: " + str(other.info.regions["lat"]) + " regions in" in err
     assert (other.info.folder / "lon.npz").read_bytes() == (first.info.folder / "lon.npz").read_bytes()
-    Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path, force=True)
-    assert "reused" not in capsys.readouterr().err
+    # the copied axis is reported as such, its source's solve time only labelled so
+    from companion.controllers import MpcController
+    from companion.flight.build_cmd import axis_table
+    assert first.info.reused == {} and other.info.reused == {"lon": first.info.folder.name}
+    lon_line, lat_line = axis_table(other.info)[1:]
+    assert lon_line.split()[2] == "-" and lon_line.endswith(
+        f"reused from {first.info.folder.name} (solved there in {first.info.seconds['lon']:.2f} s)")
+    assert "reused" not in lat_line and float(lat_line.split()[2]) == round(other.info.seconds["lat"], 2)
+    meta = MpcController(other).metadata()
+    assert meta["build_seconds"] == {"lat": other.info.seconds["lat"]}
+    assert meta["reused"] == {"lon": {"from": first.info.folder.name,
+                                      "solve_seconds": first.info.seconds["lon"]}}
+    hit = Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path)
+    assert not hit.info.built and hit.info.reused == other.info.reused     # kept in meta.json
+    forced = Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path, force=True)
+    assert "reused" not in capsys.readouterr().err and forced.info.reused == {}
 
 
 def test_build_command_reports_and_caches(cache, capsys):

@@ -461,8 +461,11 @@ class BuildInfo:
     folder: Path
     built: bool                     # False: loaded from the cache
     regions: dict[str, int] = field(default_factory=dict)
+    #: each axis's mp-QP solve time, s (for a reused axis: the source build's solve)
     seconds: dict[str, float] = field(default_factory=dict)
     coverage: dict[str, float] = field(default_factory=dict)
+    #: axes copied from another cached build, not solved for this one: axis -> its folder name
+    reused: dict[str, str] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -477,7 +480,7 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
     problems = {k: m.to_mpqp() for k, m in mpcs.items()}
     key = cache_key(model, cfg, problems.values())
     folder = Path(cache or cache_dir()) / f"autopilot-{key[:20]}"
-    sols, built = {}, False
+    sols, built, reused = {}, False, {}
     if not force:
         try:
             sols = {k: Solution.load(folder / f"{k}.npz") for k in mpcs}
@@ -485,15 +488,21 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
                 sols = {}
         except (MpqpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             sols = {}                    # missing or damaged: build again
+        if sols:
+            try:
+                reused = dict(json.loads((folder / "meta.json").read_text()).get("reused", {}))
+            except (OSError, ValueError, AttributeError, TypeError):
+                reused = {}              # unreadable: its laws load all the same
     if not sols:
         print(f"mpflight: building the explicit MPC controllers into {folder} "
               f"(cache {'rebuild forced' if force else 'miss'})", file=log, flush=True)
         folder.mkdir(parents=True, exist_ok=True)
         axis_keys = {k: axis_key(problem, cfg) for k, problem in problems.items()}
         for k, problem in problems.items():
-            reused = None if force else _reuse_axis(folder.parent, k, axis_keys[k], problem)
-            if reused is not None:
-                sols[k], source = reused
+            found = None if force else _reuse_axis(folder.parent, k, axis_keys[k], problem)
+            if found is not None:
+                sols[k], source = found
+                reused[k] = source.name
                 sols[k].save(folder / f"{k}.npz")
                 print(f"mpflight:   {k}: {len(sols[k].regions)} regions, the same problem as "
                       f"in {source.name}: reused", file=log, flush=True)
@@ -504,11 +513,11 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
                   file=log, flush=True)
         (folder / "meta.json").write_text(json.dumps(
             {"key": key, "model_digest": model.digest(), "config": asdict(cfg),
-             "axes": axis_keys}, indent=1) + "\n")
+             "axes": axis_keys, "reused": reused}, indent=1) + "\n")
         built = True
     info = BuildInfo(key, folder, built, {k: len(s.regions) for k, s in sols.items()},
                      {k: s.seconds for k, s in sols.items()},
-                     {k: s.coverage for k, s in sols.items()})
+                     {k: s.coverage for k, s in sols.items()}, reused)
     trim = model.trim
     lon = Axis("lon", mpcs["lon"], sols["lon"], np.array([trim[n] for n in LON_INPUTS]))
     lat = Axis("lat", mpcs["lat"], sols["lat"], np.array([trim[n] for n in LAT_INPUTS]))

@@ -41,11 +41,23 @@ def run(args: argparse.Namespace) -> int:
     print(f"key {info.key}")
     if multipliers:
         print("weights x " + " ".join(f"{k}={v:g}" for k, v in multipliers.items()))
-    print("controller  regions  build_s  coverage")
-    for name in ("lon", "lat"):
-        print(f"{name:<10}  {info.regions[name]:>7}  {info.seconds[name]:>7.2f}  "
-              f"{info.coverage[name]:>8.3f}")
+    print("\n".join(axis_table(info)))
     return 0
+
+
+def axis_table(info) -> list[str]:
+    """The per-axis lines of a ``BuildInfo``: regions, solve time, coverage; an axis copied
+    from another cached build shows no build time but "reused from" that build (its solve
+    time there labelled as such)."""
+    lines = ["controller  regions  build_s  coverage"]
+    for name in ("lon", "lat"):
+        line = f"{name:<10}  {info.regions[name]:>7}  "
+        if name in info.reused:
+            lines.append(line + f"{'-':>7}  {info.coverage[name]:>8.3f}  reused from "
+                         f"{info.reused[name]} (solved there in {info.seconds[name]:.2f} s)")
+        else:
+            lines.append(line + f"{info.seconds[name]:>7.2f}  {info.coverage[name]:>8.3f}")
+    return lines
 
 
 def _multipliers(items: list[str]) -> dict[str, float]:
