@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flight.autopilot import Autopilot, AutopilotConfig, Setpoint
+from companion.flight.autopilot import LAT_INPUTS, LON_INPUTS, Autopilot, AutopilotConfig, Setpoint
+from sim_bridge.sensors import quat_to_dcm
 from tests.fly_helpers import ROOT, fly
 
 WINDY = ROOT / "missions" / "windy.toml"
@@ -47,14 +48,6 @@ def _check_windy(run, fallback_share: float, xt_rms: float, xt_max: float, alt_r
     assert s["cross_track_max_m"] < xt_max
     assert s["altitude_rms_m"] < alt_rms
     return s
-
-
-def _quat_to_dcm(q) -> np.ndarray:
-    """Body-to-NED rotation of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[float, float, float]:
@@ -80,7 +73,7 @@ def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[float, float, floa
             continue
         st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
         w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
-        u, v, wb = _quat_to_dcm(st["q"]).T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
+        u, v, wb = quat_to_dcm(st["q"]).T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
         errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
                        rec["x"][0] - (v - trim["v"])))
     e = np.array(errors)
@@ -120,7 +113,7 @@ def _lon_theta(ap: Autopilot, airspeed: float, altitude_error: float) -> list[fl
     (air data from the pitot, the trim specific force) ``altitude_error`` m above the setpoint."""
     t = ap.model.trim
     x = [t["u"], t["w"], 0.0, t["theta"], 1000.0 + altitude_error, t["v"], 0.0, 0.0, 0.0, 0.0]
-    accel = (0.0, 0.0, -9.7182 * (airspeed / t["airspeed"]) ** 2)
+    accel = (0.0, 0.0, ap._air.trim_specific_force[1] * (airspeed / t["airspeed"]) ** 2)
     air = ap._air_velocity(x, airspeed, accel)
     return ap._mpc_states(x, Setpoint(23.0, 1000.0), [0.0, 0.0, 0.0], air)[0]
 
@@ -152,18 +145,86 @@ def test_air_data_gives_the_pitot_speed_and_the_flow_angles(autopilot):
     ap = autopilot
     t = ap.model.trim
     x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    fy0, fz0 = ap._air.trim_specific_force
     for speed in (18.0, 23.0, 35.0):
-        fz = -9.7182 * (speed / 23.0) ** 2        # the trim lift at that dynamic pressure
+        fz = fz0 * (speed / 23.0) ** 2        # the trim lift at that dynamic pressure
         du, dv, dw = ap._air.velocity(speed, (0.0, 0.0, fz), x, [0.0] * 4)
         u, v, w = t["u"] + du, t["v"] + dv, t["w"] + dw
         assert math.sqrt(u * u + v * v + w * w) == pytest.approx(speed, abs=1e-9)
         assert math.atan2(w, u) == pytest.approx(t["alpha"], abs=2e-3)
-    fz0 = -9.7182
     _, _, dw = ap._air.velocity(23.0, (0.0, 0.0, fz0 - 1.0), x, [0.0] * 4)
     zw = ap.model.A[1, 1]
     assert dw == pytest.approx(-1.0 / zw, rel=0.02)
     assert ap._air.velocity(float("nan"), (0.0, 0.0, fz0), x, [0.0] * 4) is None
     assert ap._air.velocity(3.0, (0.0, 0.0, fz0), x, [0.0] * 4) is None
+
+
+def _trim_flow(ap: Autopilot, speed: float) -> list[float]:
+    """The air data's answer for the trim flow angles at ``speed`` m/s: the trim body velocity
+    scaled to that speed, as deviations from trim."""
+    t = ap.model.trim
+    scale = speed / math.sqrt(t["u"] ** 2 + t["v"] ** 2 + t["w"] ** 2)
+    return [t[n] * (scale - 1.0) for n in ("u", "v", "w")]
+
+
+def test_air_data_side_force_rates_and_inputs_have_the_model_signs(autopilot):
+    """Cases a wrong sign or scaling fails: a side force 1 m/s^2 beyond trim is the model's
+    sideslip change 1 / F_y,v (F_y,v = -0.46 1/s: a positive force is a negative v_a); a pitch
+    rate's damping force scales with V q (q_bar * q / V), so the normal force it makes at 18 and
+    35 m/s reads as the trim flow angles there; an elevator deflection's direct force is taken
+    out, not added."""
+    ap = autopilot
+    m, t = ap.model, ap.model.trim
+    states, inputs = list(m.states), list(m.inputs)
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    fy0, fz0 = ap._air.trim_specific_force
+    y_v = m.A[states.index("v"), states.index("v")]
+    for side in (1.0, -1.0):
+        du, dv, dw = ap._air.velocity(23.0, (0.0, fy0 + side, fz0), x, [0.0] * 4)
+        assert dv == pytest.approx(side / y_v, rel=0.02)
+        u, v, w = t["u"] + du, t["v"] + dv, t["w"] + dw
+        assert math.sqrt(u * u + v * v + w * w) == pytest.approx(23.0, abs=1e-9)
+        assert math.atan2(w, u) == pytest.approx(math.atan2(t["w"], t["u"]), abs=1e-4)
+    # the pitch rate's side and normal forces at trim: A's v,q and w,q entries, the latter
+    # less the kinematic q u term
+    y_q = m.A[states.index("v"), states.index("q")]
+    z_q = m.A[states.index("w"), states.index("q")] - t["u"]
+    v0 = math.sqrt(t["u"] ** 2 + t["v"] ** 2 + t["w"] ** 2)
+    q = 0.5
+    for speed in (18.0, 35.0):
+        k = v0 / speed
+        fy, fz = (fy0 + y_q * q * k) / k ** 2, (fz0 + z_q * q * k) / k ** 2
+        xq = list(x)
+        xq[states.index("q")] = q
+        got = ap._air.velocity(speed, (0.0, fy, fz), xq, [0.0] * 4)
+        assert got == pytest.approx(_trim_flow(ap, speed), abs=1e-9)
+    d_e = 0.1
+    fy = fy0 + m.B[states.index("v"), inputs.index("delta_e")] * d_e
+    fz = fz0 + m.B[states.index("w"), inputs.index("delta_e")] * d_e
+    got = ap._air.velocity(v0, (0.0, fy, fz), x, [d_e, 0.0, 0.0, 0.0])
+    assert got == pytest.approx(_trim_flow(ap, v0), abs=1e-9)
+
+
+def test_air_data_inputs_are_the_axes_last_inputs_in_their_order(autopilot):
+    """The autopilot hands AirData the lon then lat axes' last input deviations (LON_INPUTS +
+    LAT_INPUTS), the order AirData was built for: with each of the four inputs' direct forces
+    in the specific force, the trim flow angles come back."""
+    ap = autopilot
+    m, t = ap.model, ap.model.trim
+    states, inputs = list(m.states), list(m.inputs)
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    du = {"delta_e": 0.05, "delta_t": -0.1, "delta_a": 0.03, "delta_r": -0.04}
+    fy0, fz0 = ap._air.trim_specific_force
+    fy = fy0 + sum(m.B[states.index("v"), inputs.index(n)] * d for n, d in du.items())
+    fz = fz0 + sum(m.B[states.index("w"), inputs.index(n)] * d for n, d in du.items())
+    v0 = math.sqrt(t["u"] ** 2 + t["v"] ** 2 + t["w"] ** 2)
+    ap.lon._last = [du[n] for n in LON_INPUTS]
+    ap.lat._last = [du[n] for n in LAT_INPUTS]
+    try:
+        got = ap._air_velocity(x, v0, (0.0, fy, fz))
+    finally:
+        ap.reset()
+    assert got == pytest.approx(_trim_flow(ap, v0), abs=1e-9)
 
 
 def test_no_air_data_without_the_wind(autopilot):
