@@ -541,7 +541,6 @@ class Autopilot:
         self._cos_alpha_trim = math.cos(model.trim["alpha"])
         self._air = AirData(model, LON_INPUTS + LAT_INPUTS)
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
-        self._e_h_integrated = 0.0
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
         #: the setpoint deviations' clamps (e_h m, s m/s): inside the explicit box, so that a
         #: large altitude error asks for the box edge's bounded climb, not the online twin's
@@ -654,10 +653,10 @@ class Autopilot:
         # with air data the pitot's speed is in ``air``; without a wind estimate the wind is
         # then calm (only its vertical rate is used), not the pitot-only along-body part
         wind = self._wind(x, wind_body, None if air is not None else airspeed)
-        lon_theta, lat_theta = self._mpc_states(x, ref, wind, air)
+        lon_theta, lat_theta, e_h_integrated = self._mpc_states(x, ref, wind, air)
         lon = self.lon.solve(lon_theta)
         lat = self.lat.solve(lat_theta)
-        self._integrate(lon_theta, lat_theta)
+        self._integrate(lon_theta, lat_theta, e_h_integrated)
         c = self.counters
         c["steps"] += 1
         c["fallbacks"] += (lon[1] < 0) + (lat[1] < 0)
@@ -689,11 +688,13 @@ class Autopilot:
         return self._air.velocity(float(airspeed), accel, x, self.lon._last + self.lat._last)
 
     def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float],
-                    air: list[float] | None = None) -> tuple[list[float], list[float]]:
+                    air: list[float] | None = None
+                    ) -> tuple[list[float], list[float], float]:
         """The parameters theta = [x; d] of the longitudinal and lateral MPCs (module
         docstring), as float lists; ``x`` the model state (absolute, in ``STATE_NAMES``
         order), ``wind`` body axes; ``air`` the air data's velocity deviations (None: ground
-        velocity minus ``wind``)."""
+        velocity minus ``wind``). Third: the altitude error xi_h integrates (:meth:`_integrate`;
+        inf while the reference yields to the airspeed). No side effects."""
         u, w, q, theta, h, v, p, r, phi, _ = x
         t_u, t_w, t_q, t_theta, t_v, t_p, t_r, t_phi, t_airspeed = self._trim_lists
         if air is None:
@@ -710,16 +711,16 @@ class Autopilot:
         # airspeed wins however far the air mass has carried the aircraft
         e_h = _clamp(h - _finite(ref.altitude, h), self._e_h_max)
         yielded = self._energy_exchange(airspeed, v_ref)
-        #: what xi_h integrates: the altitude error, none while the reference yields (the
-        #: altitude is given up on purpose then; integrating it would fight the exchange)
-        self._e_h_integrated = e_h if yielded == 0.0 else math.inf
+        # what xi_h integrates: the altitude error, none (inf) while the reference yields (the
+        # altitude is given up on purpose then; integrating it would fight the exchange)
+        e_h_integrated = e_h if yielded == 0.0 else math.inf
         e_h = _clamp(e_h + yielded, self._e_h_max)
         s = _clamp(self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0), self._s_max)
         xi = self._xi
         lon = [u_a, w_a, q - t_q, theta - t_theta, e_h, xi[0], xi[1], s, r_u]
         phi_r = self.bank_reference(x, ref, airspeed)
         lat = [v_a, p - t_p, r - t_r, phi - t_phi, xi[2], phi_r]
-        return lon, lat
+        return lon, lat, e_h_integrated
 
     def _energy_exchange(self, airspeed: float, v_ref: float) -> float:
         """The altitude (m) the altitude reference yields to the airspeed's energy beyond the
@@ -749,12 +750,14 @@ class Autopilot:
         return -(-math.sin(theta) * wind[0] + math.sin(phi) * ct * wind[1]
                  + math.cos(phi) * ct * wind[2])
 
-    def _integrate(self, lon_theta: list[float], lat_theta: list[float]) -> None:
-        """Integrators of the tracking errors (u_a - r_u, e_h, phi - phi_ref); conditional (only
-        small errors integrate) and clamped to the explicit box (anti-windup)."""
+    def _integrate(self, lon_theta: list[float], lat_theta: list[float],
+                   e_h: float) -> None:
+        """Integrators of the tracking errors (u_a - r_u, ``e_h`` as :meth:`_mpc_states` gave
+        it, phi - phi_ref); conditional (only small errors integrate) and clamped to the
+        explicit box (anti-windup)."""
         dt = self.dt
         out = []
-        for xi, e, within, hi in zip(self._xi, (lon_theta[0] - lon_theta[8], self._e_h_integrated,
+        for xi, e, within, hi in zip(self._xi, (lon_theta[0] - lon_theta[8], e_h,
                                                 lat_theta[3] - lat_theta[5]),
                                      self.config.integrate_within, self._xi_hi):
             out.append(min(max(xi + dt * (e if abs(e) < within else 0.0), -hi), hi))
