@@ -13,7 +13,8 @@ to ``MAVLink.decode`` (``MAVLink_unknown``).
 Anything else (signed frames, MAVLink 1, garbage, a frame that fails its CRC) returns None here,
 and the caller gives the whole datagram to pymavlink's robust byte parser, so malformed input is
 judged and counted exactly as pymavlink judges it. pymavlink's ``MAV_IGNORE_CRC`` switch is off
-in every process that imports this module: a bad CRC is malformed on every path.
+in every process that imports ``contract.mavlink`` (so this module): a bad CRC is malformed on
+every path.
 
 Encoding: :meth:`PlainV2Codec.frame` frames a payload packed by a message class's ``unpacker``
 as pymavlink's ``msg.pack(mav)`` would (trailing zeros stripped, header, CRC): the bridge's
@@ -26,14 +27,9 @@ import operator
 import struct
 from typing import Callable
 
-import contract.mavlink  # noqa: F401  (MAVLINK20 before pymavlink is imported)
+import contract.mavlink  # noqa: F401  (MAVLINK20, MAV_IGNORE_CRC off, before pymavlink)
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
-
-# A frame whose CRC fails is malformed on every path, here and in pymavlink's decode and byte
-# parser alike: pymavlink's MAV_IGNORE_CRC switch (read at its import, meant for reading damaged
-# captures) would let corrupted commands fly; a SITL endpoint counts them (docs/bridge.md).
-mavlink2.MAVLINK_IGNORE_CRC = 0
 
 __all__ = ["split_plain_v2", "hil_sensor_frames", "decode_frames_v2", "decode_plain_v2", "frame_crc",
            "PlainV2Codec", "codec"]

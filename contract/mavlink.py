@@ -36,8 +36,20 @@ again. Details: ``docs/bridge.md``.
 from __future__ import annotations
 
 import os
+import sys
 
 os.environ.setdefault("MAVLINK20", "1")
+
+# A frame whose CRC fails is malformed in every process that imports this module (the bridge,
+# the companion, ``mpflight fly``, the harness, ``mpflight.gcs_client``), on every decoding path:
+# pymavlink's MAV_IGNORE_CRC switch (read when a dialect is imported, meant for reading damaged
+# captures) would let corrupted commands fly (docs/bridge.md, "Bad CRCs"). Removed from the
+# environment before pymavlink is imported here (and so from the children's), and switched off
+# in any dialect a caller imported before this module.
+os.environ.pop("MAV_IGNORE_CRC", None)
+for _dialect in [m for n, m in list(sys.modules.items()) if n.startswith("pymavlink.dialects.")]:
+    if hasattr(_dialect, "MAVLINK_IGNORE_CRC"):
+        _dialect.MAVLINK_IGNORE_CRC = 0
 
 SYSTEM_ID = 1
 COMP_AUTOPILOT = 1

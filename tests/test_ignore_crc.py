@@ -1,8 +1,9 @@
 """pymavlink's ``MAV_IGNORE_CRC`` switch (for reading damaged captures) is not honoured by the
 live endpoints: with it set, a frame whose CRC fails is still malformed, counted and dropped, on
 every decoding path of the bridge (the lockstep answer's fast path, the plain-frame decoder, the
-byte parser) and of the companion (docs/bridge.md, "Bad CRCs"). pymavlink reads the variable
-when its dialect is imported, so each case runs in a fresh interpreter with it set."""
+byte parser), of the companion and of the ground station (docs/bridge.md, "Bad CRCs").
+pymavlink reads the variable when its dialect is imported, so each case runs in a fresh
+interpreter with it set."""
 from __future__ import annotations
 
 import json
@@ -47,13 +48,49 @@ link.close()
 print(json.dumps(out))
 """
 
+#: the ground station of ``mpflight fly`` and the harness (which import neither the bridge nor
+#: the companion's link): a vehicle's good HEARTBEAT and ATTITUDE, then the same two with bad
+#: CRCs, sent to a GcsClient over loopback; what it took, and whether its children would see
+#: the switch
+GCS_SCRIPT = r"""
+import json, os, socket, time
+from mpflight.gcs_client import GcsClient
+from pymavlink.dialects.v20 import common as m
 
-def _decode(bad: bool) -> dict:
+gcs = GcsClient()
+mav = m.MAVLink(None, 1, 1)
+def frames(bad):
+    out = b""
+    for msg in (m.MAVLink_heartbeat_message(1, 2, 3, 4, 5, 3),
+                m.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)):
+        raw = bytearray(msg.pack(mav))
+        if bad:
+            raw[-1] ^= 0x5A
+        out += bytes(raw)
+    return out
+vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for bad in (False, True):
+    vehicle.sendto(frames(bad), gcs.address)
+got, deadline = [], time.monotonic() + 10.0
+while len(got) < 2 and time.monotonic() < deadline:
+    got += [x.get_type() for x in gcs.poll(0.2)]
+got += [x.get_type() for x in gcs.poll(0.5)]   # the bad datagram, if it is let through
+vehicle.close()
+gcs.close()
+print(json.dumps({"gcs": got, "environment": os.environ.get("MAV_IGNORE_CRC")}))
+"""
+
+
+def _run(script: str, *args: str) -> dict:
     env = {**os.environ, "MAV_IGNORE_CRC": "1"}
-    r = subprocess.run([sys.executable, "-c", SCRIPT, "bad" if bad else "good"], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT,
                        env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
+
+
+def _decode(bad: bool) -> dict:
+    return _run(SCRIPT, "bad" if bad else "good")
 
 
 @pytest.fixture(scope="module")
@@ -82,3 +119,9 @@ def test_a_bad_crc_is_malformed_whatever_mav_ignore_crc_says(decoded):
     # the companion: only the good heartbeat gets through, the bad CRCs are counted
     assert bad["plain"]["companion"] == ["HEARTBEAT"] and bad["parsed"]["companion"] == []
     assert bad["companion_counters"].get("crc_errors", 0) == 3, bad["companion_counters"]
+
+
+def test_the_ground_station_drops_bad_crcs_whatever_mav_ignore_crc_says():
+    out = _run(GCS_SCRIPT)
+    assert out["gcs"] == ["HEARTBEAT", "ATTITUDE"]    # the good datagram only, not twice
+    assert out["environment"] is None                 # nor would its children honour the switch
