@@ -134,6 +134,18 @@ def test_a_non_finite_feedthrough_input_counts_whatever_d_is(kind):
         assert est.inputs_held == 1 and est.rejected == 0
 
 
+def test_an_absent_input_does_not_replace_the_held_one():
+    """x+ = x + u, y = x: predict(u=5), correct(y) without u_meas (None: no input for the
+    feedthrough), then predict(NaN): the NaN is replaced by the last finite input, 5 (x moves by
+    +5), not by the zeros the absent u_meas stood for."""
+    s = LinearSystem(np.eye(1), np.eye(1), np.eye(1), np.eye(1), np.eye(1), np.eye(1))
+    kf = KalmanFilter(s, np.zeros(1), np.eye(1))
+    kf.predict([5.0])
+    x = kf.correct([5.0]).x
+    kf.predict([math.nan])
+    assert kf.x[0] == x[0] + 5.0 and kf.inputs_held == 1
+
+
 @pytest.mark.parametrize("steady", [True, False], ids=["steady", "time-varying"])
 def test_constrained_mhe_recovers_after_a_nan(steady):
     """Example 3.1 with its constraint w >= -0.01 (eq. 3.9), y(20) = NaN: every later estimate

@@ -262,7 +262,9 @@ def finite(v: np.ndarray) -> bool:
 
 class HeldInput:
     """Inputs u as m-vectors (None: zero), a non-finite one replaced by the last finite one
-    (zero-order hold; zero before any) and counted in ``held``: bad input never reaches a state."""
+    (zero-order hold; zero before any) and counted in ``held``: bad input never reaches a state.
+    None says nothing about the input (a call that has none, e.g. ``KalmanFilter.correct(y)``
+    without ``u_meas``): it gives zeros and leaves the held input as it was."""
 
     def __init__(self, m: int) -> None:
         self.m = m
@@ -271,11 +273,10 @@ class HeldInput:
 
     def __call__(self, u) -> np.ndarray:
         if u is None:
-            u = np.zeros(self.m)
-        else:
-            u = np.asarray(u, dtype=float).reshape(self.m)
-            if not finite(u):
-                self.held += 1
-                return self.last
+            return np.zeros(self.m)
+        u = np.asarray(u, dtype=float).reshape(self.m)
+        if not finite(u):
+            self.held += 1
+            return self.last
         self.last = u.copy()   # the caller may reuse its array
         return u
