@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from companion.flight.wind import WindEstimator
-from companion.theory.kalman import KalmanFilter, LinearSystem
+from companion.theory.kalman import KalmanFilter, LinearSystem, finite
 from companion.theory.mhe import MovingHorizonEstimator
 from estimation_cases import (batch_estimate, example_31, example_31_constraints, random_system,
                               simulate)
@@ -144,6 +144,22 @@ def test_an_absent_input_does_not_replace_the_held_one():
     x = kf.correct([5.0]).x
     kf.predict([math.nan])
     assert kf.x[0] == x[0] + 5.0 and kf.inputs_held == 1
+
+
+def test_finite_is_false_exactly_when_an_entry_is_nan_or_infinite():
+    """finite(v, zeros) (one dot product with zeros) agrees with np.isfinite(v).all() for NaN,
+    +inf, -inf at every place of vectors of 1 to 9 entries, alone or with the other signed
+    infinity, and for huge finite entries whose sum would overflow (1e308 + 1e308)."""
+    for n in range(1, 10):
+        zeros = np.zeros(n)
+        assert finite(np.full(n, 1e308), zeros) and finite(np.full(n, -1e308), zeros)
+        for i in range(n):
+            for bad in BAD:
+                v = np.full(n, 1e308)
+                v[i] = bad
+                assert not finite(v, zeros), (n, i, bad)
+                v[(i + 1) % n] = -bad if n > 1 else bad
+                assert not finite(v, zeros), (n, i, bad)
 
 
 @pytest.mark.parametrize("steady", [True, False], ids=["steady", "time-varying"])

@@ -62,8 +62,7 @@ _ALPHA_LIMITS = (-0.3, 0.5)       # rad; a solved angle of attack outside is cli
 #: GNSS periods predicted one by one in a gap; a longer gap jumps (the covariance then keeps
 #: the widening of these steps): 60 s at 5 Hz, so a wild time stamp cannot stall the loop
 MAX_PREDICTED_STEPS = 300
-#: v.dot(_ZERO3) is NaN exactly when an entry of v is NaN or infinite (one call, no temporaries)
-_ZERO3 = np.zeros(3)
+_ZERO3 = np.zeros(3)   # for finite()
 
 
 @dataclass(frozen=True)
@@ -489,7 +488,7 @@ class WindEstimator:
         v = np.asarray(vel_ned, dtype=float).reshape(-1)
         t_meas = t_s - self.config.gnss_latency_s
         last = self._pending[-1].t_meas if self._pending else self._t_step
-        if (v.size != 3 or not math.isfinite(v.dot(_ZERO3)) or not math.isfinite(t_s)
+        if (v.size != 3 or not finite(v, _ZERO3) or not math.isfinite(t_s)
                 or (last is not None and t_meas <= last)):
             self.diagnostics.rejected += 1   # malformed, repeated or out of order
             return self.estimate
@@ -590,21 +589,25 @@ class WindEstimator:
             self._predict(means.inputs, "gated")   # a roll manoeuvre: sideslip, not wind
             return
         y, alpha = self.model.measurement(fix, means)
-        if not finite(y):   # finite samples whose window means overflow: no measurement
-            self.diagnostics.rejected += 1
-            self._t_step = fix.t_meas
-            self._predict(means.inputs, "rejected")
-            return
         t0 = time.perf_counter()
         status, method = self._update(y, means.inputs)
         self._t_step = fix.t_meas
+        if status == "rejected":   # finite samples whose window means overflow: no measurement
+            self.diagnostics.rejected += 1
+            self._predict(means.inputs, "rejected")
+            return
         self.diagnostics.steps += 1
         self.diagnostics.fallbacks += status == "fallback"
         self._publish(fix.t_meas, status, method, time.perf_counter() - t0, means.airspeed,
                       alpha, means.attitude)
 
     def _update(self, y: np.ndarray, u_prev: np.ndarray) -> tuple[str, str]:
+        """One filter step with the fix's measurement y; (status, method). The filter checks y:
+        a non-finite one is "rejected" and leaves (x, P) as they were (the caller predicts
+        through the fix, and the next fix restarts the filter from there; before the first
+        accepted fix the filter is dropped again, so that one starts it from the prior as ever)."""
         c = self.config
+        first = self._filter is None
         if self._filter is None or self._restart:
             x0, P0 = self._x, self._P
             if self._filter is not None:   # a restart after a gap: the prior of this fix
@@ -619,13 +622,17 @@ class WindEstimator:
                     self.system, c.horizon, x0, P0, constraints=self.constraints)
             self._restart = False
 
+        est = self._filter.step(y, u_prev)
         if c.estimator == "kf":
-            est = self._filter.step(y, u_prev)
-            self._x, self._P = est.x, est.P
-            return "optimal", "kf"
-        res = self._filter.step(y, u_prev)
-        self._x, self._P = res.x, res.P
-        return res.status, res.method
+            status, method = ("rejected" if est.rejected else "optimal"), "kf"
+        else:
+            status, method = est.status, est.method
+        if status == "rejected":
+            if first:
+                self._filter = None
+            return status, method
+        self._x, self._P = est.x, est.P
+        return status, method
 
     def _publish(self, t_s: float, status: str, method: str, solve_s: float,
                  tas: float = math.nan, alpha: float = math.nan, attitude=None) -> None:

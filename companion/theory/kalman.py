@@ -12,6 +12,7 @@ The feedthrough D u is subtracted from y on entry, so nothing downstream sees D.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -206,6 +207,7 @@ class KalmanFilter:
         self._is_prior = True  # x, P currently hold x(k|k-1), P(k|k-1)
         self.k = -1
         self._inputs = HeldInput(system.m)
+        self._zero_y = np.zeros(system.p)   # for finite()
         self.rejected = 0
 
     @property
@@ -233,7 +235,7 @@ class KalmanFilter:
         x_pred, P_pred = self.x, self.P
         self._is_prior = False
         self.k += 1
-        if not finite(y):
+        if not finite(y, self._zero_y):
             self.rejected += 1
             return KalmanEstimate(x_pred.copy(), P_pred.copy(), x_pred.copy(), P_pred.copy(),
                                   np.zeros((s.n, s.p)), np.full(s.p, np.nan), True)
@@ -255,9 +257,16 @@ class KalmanFilter:
         return self._correct(y, u if u_meas is None else self._inputs(u_meas))
 
 
-def finite(v: np.ndarray) -> bool:
-    """True if every entry of the float array ``v`` is finite."""
-    return bool(np.isfinite(v).all())
+def finite(v: np.ndarray, zeros: np.ndarray) -> bool:
+    """True if every entry of the float vector ``v`` is finite; ``zeros`` is ``np.zeros(v.size)``.
+
+    ``v.dot(zeros)`` sums the products 0 * v_i: each is (+-)0 for a finite v_i, however large,
+    and NaN for a NaN, +inf or -inf (0 * inf is NaN), and one NaN makes the sum NaN, so the dot
+    is finite exactly when every entry is. One BLAS call and no temporary: about 0.3 us against
+    1.3 us for ``np.isfinite(v).all()`` (which builds a boolean array); the estimators' hot path.
+    An infinite entry makes numpy note the 0 * inf with a RuntimeWarning ("invalid value
+    encountered in dot"; once per process under Python's default filter): expected, harmless."""
+    return math.isfinite(v.dot(zeros))
 
 
 class HeldInput:
@@ -269,14 +278,18 @@ class HeldInput:
     def __init__(self, m: int) -> None:
         self.m = m
         self.last = np.zeros(m)
+        self._zero = np.zeros(m)   # for finite()
         self.held = 0
 
     def __call__(self, u) -> np.ndarray:
+        m = self.m
+        if not m:   # no inputs: nothing to check or hold
+            return self.last
         if u is None:
-            return np.zeros(self.m)
-        u = np.asarray(u, dtype=float).reshape(self.m)
-        if not finite(u):
+            return np.zeros(m)
+        u = np.array(u, dtype=float).reshape(m)   # a private copy: the caller may reuse its array
+        if not finite(u, self._zero):
             self.held += 1
             return self.last
-        self.last = u.copy()   # the caller may reuse its array
+        self.last = u
         return u

@@ -510,6 +510,7 @@ class MovingHorizonEstimator:
         self.explicit = None  # an ExplicitMHE used for full windows, if set
         self.last_theta: np.ndarray | None = None
         self._inputs = HeldInput(system.m)
+        self._zero_y = np.zeros(system.p)   # for finite()
         self._gap: tuple[np.ndarray, np.ndarray] | None = None   # (x, P) at a rejected sample
         self.rejected = 0
 
@@ -628,9 +629,9 @@ class MovingHorizonEstimator:
         t0 = time.perf_counter()
         s = self.system
         n, _, q, p = self._dims
-        y = np.asarray(y, dtype=float).reshape(p)
+        y = np.array(y, dtype=float).reshape(p)   # a private copy: the caller may reuse its array
         u_prev = self._inputs(u_prev)
-        if not finite(y):
+        if not finite(y, self._zero_y):
             return self._skip(u_prev, t0)
         if self._gap is not None:
             self._resume(u_prev)
@@ -691,8 +692,8 @@ class MovingHorizonEstimator:
             self._U.append(u_prev)
         if self._feedthrough:
             self._Y.append(y - self.system.D @ u_meas)
-        else:   # a copy: the caller's array may change after the step
-            self._Y.append(y.copy())
+        else:   # step's private copy of y
+            self._Y.append(y)
         self._advance_riccati()
         L = min(self.T, self.N)
         xbar, P, smoothed = self._prior()
