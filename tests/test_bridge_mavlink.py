@@ -280,7 +280,8 @@ def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(tmp_path, trim
     stretch of PACE_FRAMES frames, timed at the client, takes at most 1.5x its paced wall time
     (a loaded machine delays some stretches, after which the bridge catches up; only pacing too
     slow makes every stretch slow: a speed-up of 4 ignored would be 4x). The failsafe waits 60 s
-    of simulated time for commands, so a client late under load cannot engage it."""
+    of simulated time for commands, so a client late under load cannot engage it (the failsafe
+    in realtime mode: tests/test_bridge_loop.py)."""
     import time
 
     sc = tmp_path / "patient.toml"
@@ -302,9 +303,13 @@ def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(tmp_path, trim
         fastest = min(arrivals[b] - arrivals[a] for a, b in zip(stamps, stamps[PACE_FRAMES:])
                       if a in arrivals and b in arrivals)
         assert fastest <= 1.5 * paced, (speedup, fastest, paced)
-        # every command is applied as it comes, whatever frame it echoes (none is stale); the
-        # client's last answers may come after the bridge's last frame
-        assert counters["failsafe_engagements"] == 0 and counters["stale_answers"] == 0
+        # the bridge took commands, and none the client did not send. Not asserted here: a
+        # failsafe (60 s of patience on a 2 s run cannot engage) or stale answers (a paced wait
+        # takes a command whatever frame it echoes, so none is ever stale), and no lower bound
+        # on the answers taken: the bridge reads one datagram a frame once it is late, so on a
+        # loaded machine the answers left unread at its end can be many of a 0.5 s run's. That
+        # realtime commands are taken and flown is checked by test_fly_faults.py's realtime
+        # flight (slow: lossy links, all 7 waypoints reached at 3x real time).
         assert 1 <= counters["answers"] <= client.answers
 
 
@@ -346,7 +351,9 @@ def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim
     assert second.answers > 300 and 0 <= unread <= 5, unread
     # stale: the new companion's answers to paced frames older than the one that brought the
     # bridge back (as many as it lagged behind, 2 ms of wall time a frame at 4x: a few, or tens
-    # on a loaded machine); never returning to lockstep would make about a thousand
+    # on a loaded machine). A bridge that never returned to lockstep would count none (a paced
+    # wait takes a command whatever frame it echoes): that failure is the "back in lockstep"
+    # and frame-count asserts' to catch
     assert c["stale_answers"] <= 120
 
 
