@@ -27,12 +27,14 @@ LOCKSTEP_TIMEOUT_LINE = re.compile(r"frame (\d+) \(t=([\d.]+) s\): no lockstep a
 KILL_AFTER = 2
 
 
-def _wait_bridge_line(pair, pattern: re.Pattern, wall_s: float) -> re.Match:
-    """The bridge's stderr line matching ``pattern``, waited for up to ``wall_s`` wall seconds
-    (the bridge paces itself by the wall clock once the companion is gone)."""
+def _wait_bridge_line(pair, pattern: re.Pattern, wall_s: float, since: int = 0) -> re.Match:
+    """The bridge's stderr line matching ``pattern`` among its lines from number ``since`` on
+    (an earlier line, e.g. a lockstep timeout under load before the one waited for, does not
+    count), waited for up to ``wall_s`` wall seconds (the bridge paces itself by the wall clock
+    once the companion is gone)."""
     deadline = time.monotonic() + wall_s
     while time.monotonic() < deadline:
-        for line in list(pair.bridge.stderr):
+        for line in pair.bridge.stderr[since:]:
             m = pattern.search(line)
             if m:
                 return m
@@ -61,10 +63,12 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     # stopped first, the lockstep stands still where the companion stopped answering, whatever
     # the load (killed at once, the lockstep would run on for as long as the signal took): the
     # bridge names that frame when it gives up on it (lockstep timeout), then the kill
+    stopped_at = len(gcs.pair.bridge.stderr)     # only lines after the stop count
     os.kill(gcs.pids[0], signal.SIGSTOP)
-    frame, stood_t = _wait_bridge_line(gcs.pair, LOCKSTEP_TIMEOUT_LINE, wall_s=60).groups()
+    frame, stood_t = _wait_bridge_line(gcs.pair, LOCKSTEP_TIMEOUT_LINE, wall_s=60,
+                                       since=stopped_at).groups()
     gcs.kill_companion()
-    m = _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20)
+    m = _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20, since=stopped_at)
     engaged_t, silent_s = float(m.group(1)), float(m.group(2))
     # the bridge waited 0.5 s of simulated time (its failsafe.timeout_s) after the last command
     assert silent_s <= 1.0
@@ -97,7 +101,8 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     gcs.wait_statustext(r"^Mission complete$", timeout=60)
     print(f"resumed at item {KILL_AFTER + 1}, reached {gcs.client.reached}, mission complete "
           f"at sim {gcs.sim_time_s:.1f} s")
-    back = _wait_bridge_line(gcs.pair, re.compile(r"failsafe released"), wall_s=5)
+    back = _wait_bridge_line(gcs.pair, re.compile(r"failsafe released"), wall_s=5,
+                             since=stopped_at)
     assert back is not None
 
     # the killed companion's log: readable by streaming, and recoverable into an indexed one
