@@ -52,7 +52,10 @@ def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
     the companion once the GCS has seen ``kill_after_ms`` of simulation time and the log, read
     while it is written, holds that time (the logger flushes every second of wall time; waiting
     for the flush itself, not a fixed wall time, holds on a loaded machine). Returns (its log,
-    the sim time in ms the GCS had seen).
+    the sim time in ms the GCS had seen). Since it waits (up to ``FLUSH_GUARD_S``) until the log
+    holds the GCS's time, a flush period longer than a second would pass here: the period itself
+    is tested in ``tests/test_logger.py``
+    (``test_flushes_after_a_second_of_wall_time_on_the_next_write``).
 
     ``start_mission``: upload, arm and start the mission; else the aircraft loiters at its start
     without a mission."""
