@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flight.autopilot import LAT_INPUTS, LON_INPUTS, Autopilot, AutopilotConfig, Setpoint
+from companion.flight.autopilot import LAT_INPUTS, LON_INPUTS, Autopilot, Setpoint
 from sim_bridge.sensors import quat_to_dcm
 from tests.fly_helpers import ROOT, fly
 
