@@ -74,11 +74,20 @@ BRIDGE_STARTED = re.compile(r", bound \S+, sending to ")
 STOP_GRACE_S = 10.0
 
 
-def _drain(stream, sink: list[str], wake: threading.Event | None = None) -> None:
+#: how the companion's controller-build lines start (``companion.flight.autopilot``: a cache
+#: miss builds the explicit laws before READY, about 10 s): relayed to the user as they come
+BUILD_LINE = "mpflight: "
+
+
+def _drain(stream, sink: list[str], wake: threading.Event | None = None,
+           relay: str | None = None) -> None:
     """Append the stream's lines to ``sink`` until it ends, setting ``wake`` on each line and
-    at the end."""
+    at the end; a line starting with ``relay`` is also written to this process's stderr."""
     for line in iter(stream.readline, ""):
         sink.append(line)
+        if relay is not None and line.startswith(relay):
+            sys.stderr.write(line)
+            sys.stderr.flush()
         if wake is not None:
             wake.set()
     if wake is not None:
@@ -96,15 +105,18 @@ class Child:
     stdout: list[str] = field(default_factory=list)
     read_stdout: bool = False
     wake: threading.Event | None = None
+    #: stderr lines starting with this are also shown on this process's stderr as they come
+    relay: str | None = None
     _signalled: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._threads = [self._collect(self.proc.stderr, self.stderr)]
+        self._threads = [self._collect(self.proc.stderr, self.stderr, self.relay)]
         if self.read_stdout:
             self._threads.append(self._collect(self.proc.stdout, self.stdout))
 
-    def _collect(self, stream, sink: list[str]) -> threading.Thread:
-        thread = threading.Thread(target=_drain, args=(stream, sink, self.wake), daemon=True)
+    def _collect(self, stream, sink: list[str], relay: str | None = None) -> threading.Thread:
+        thread = threading.Thread(target=_drain, args=(stream, sink, self.wake, relay),
+                                  daemon=True)
         thread.start()
         return thread
 
@@ -152,14 +164,16 @@ def _die_with_parent() -> None:
         pass
 
 
-def _spawn(name: str, args: list[str], stdin: int = subprocess.DEVNULL) -> Child:
-    """``python -m ARGS...`` with stdout and stderr collected (:class:`Child`)."""
+def _spawn(name: str, args: list[str], stdin: int = subprocess.DEVNULL,
+           relay: str | None = None) -> Child:
+    """``python -m ARGS...`` with stdout and stderr collected (:class:`Child`; ``relay``: the
+    prefix of the stderr lines also shown as they come)."""
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     proc = subprocess.Popen([sys.executable, "-m", *args], stdin=stdin,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-    return Child(name, proc, read_stdout=True, wake=threading.Event())
+    return Child(name, proc, read_stdout=True, wake=threading.Event(), relay=relay)
 
 
 def _ready_fields(child: Child) -> dict[str, str] | None:
@@ -240,7 +254,7 @@ class Pair:
         RuntimeError naming it with its last stderr lines."""
         try:
             self.companion = _spawn("companion", ["companion", "--bridge-port", "127.0.0.1:0",
-                                                  *self.companion_args])
+                                                  *self.companion_args], relay=BUILD_LINE)
             self.bridge = _spawn("bridge", ["sim_bridge", str(self.scenario_path), "--port",
                                             "127.0.0.1:0", "--target", "-", *self.bridge_args],
                                  stdin=subprocess.PIPE)
@@ -283,7 +297,8 @@ class Pair:
         bridge, gcs = self.ports["bridge"], self.ports["gcs"]
         self.companion = _spawn("companion", ["companion", *self.companion_args,
                                               "--bridge-port", f"127.0.0.1:{bridge}",
-                                              "--gcs-port", f"127.0.0.1:{gcs}", *extra_args])
+                                              "--gcs-port", f"127.0.0.1:{gcs}", *extra_args],
+                                relay=BUILD_LINE)
         ready = _await(self.companion, _ready_fields, READY_TIMEOUT_S)
         if (ready["bridge"], ready["gcs"]) != (bridge, gcs):
             raise RuntimeError(f"restarted companion bound other ports: {ready}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -181,3 +182,44 @@ def test_fly_gives_up_on_a_lost_mission_item_reached_after_the_cap(monkeypatch):
     seen = fly_mod.fly(_Pair(), client, load_mission(DEFAULT_MISSION), 3600.0, 60.0)
     assert seen["end_reason"] == "complete" and seen["gcs_reached"] == [0, 1, 2, 3, 4, 5]
     assert client.polls >= 2      # it did wait (polls of 0.02 s until the cap)
+
+
+def test_the_companions_controller_build_lines_are_shown_as_they_come(tmp_path, capsys):
+    """A first run builds the explicit controllers before the companion is READY (about 10 s
+    on the default configuration): every line the build prints starts with ``BUILD_LINE``, and
+    a child's stderr line with that prefix reaches this process's stderr while the child still
+    runs (the child waits on its stdin until the line has been seen); other lines stay
+    collected only."""
+    from dataclasses import replace
+
+    from companion.flight.autopilot import Autopilot, AutopilotConfig
+
+    base = AutopilotConfig()
+    small = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
+                    lon_box=tuple(0.1 * x if isinstance(x, float) else tuple(0.1 * y for y in x)
+                                  for x in base.lon_box),
+                    lat_box=tuple(0.1 * x for x in base.lat_box))
+    Autopilot.load(config=small, cache=tmp_path)
+    built = capsys.readouterr().err.splitlines()
+    assert len(built) >= 3 and all(line.startswith(pair_mod.BUILD_LINE) for line in built)
+
+    script = ("import sys\n"
+              f"print({built[0]!r}, file=sys.stderr, flush=True)\n"
+              "print('mpflight companion: something else', file=sys.stderr, flush=True)\n"
+              "sys.stdin.readline()\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    wake = threading.Event()
+    child = pair_mod.Child("companion", proc, wake=wake, relay=pair_mod.BUILD_LINE)
+    try:
+        while len(child.stderr) < 2:        # both lines collected, the child still waiting
+            assert wake.wait(FAIL_FAST_S), child.stderr
+            wake.clear()
+        assert child.alive()
+        assert capsys.readouterr().err == built[0] + "\n"
+    finally:
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        proc.wait(FAIL_FAST_S)
+        child.collected()
+    assert child.stderr == [built[0] + "\n", "mpflight companion: something else\n"]
