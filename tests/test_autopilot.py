@@ -15,6 +15,7 @@ from companion.flight.state import state_from_measurements, wind_to_body
 from companion.theory.mpc import OnlineMPC
 from companion.theory.mpqp import OnlineQP
 from contract.linear_model import LinearModel
+from tests.autopilot_cases import small_config
 
 DEG = math.pi / 180
 
@@ -367,16 +368,8 @@ def test_cache_hit_loads_without_rebuilding(autopilot, cache, capsys):
     assert cache_key(model, cfg, []) != cache_key(LinearModel.load(DEFAULT_MODEL), cfg, [])
 
 
-def _scaled(box: tuple, factor: float) -> tuple:
-    """A parameter box (half-widths or (lo, hi) pairs) times ``factor``."""
-    return tuple(tuple(factor * v for v in b) if isinstance(b, tuple) else factor * b
-                 for b in box)
-
-
 def test_damaged_cache_is_rebuilt(tmp_path, capsys):
-    base = AutopilotConfig()                    # a small build: one step, boxes a tenth wide
-    cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
-                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
+    cfg = small_config()                        # a small build: one step, boxes a tenth wide
     first = Autopilot.load(config=cfg, cache=tmp_path)
     assert first.info.built and "building" in capsys.readouterr().err
     (first.info.folder / "lat.npz").write_bytes(b"PK\x03\x04 truncated")
@@ -389,9 +382,7 @@ def test_damaged_cache_is_rebuilt(tmp_path, capsys):
 def test_a_changed_axis_rebuilds_that_axis_only(tmp_path, capsys):
     """A per-axis cache: another lateral weight is a new build (its own key and folder), whose
     longitudinal law is the first build's, reused rather than solved again; --force solves both."""
-    base = AutopilotConfig()
-    cfg = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
-                  lon_box=_scaled(base.lon_box, 0.1), lat_box=_scaled(base.lat_box, 0.1))
+    cfg = small_config()
     first = Autopilot.load(config=cfg, cache=tmp_path)
     capsys.readouterr()
     other = Autopilot.load(config=replace(cfg, lat_R=(9.0, 8.0)), cache=tmp_path)

@@ -190,16 +190,10 @@ def test_the_companions_controller_build_lines_are_shown_as_they_come(tmp_path, 
     a child's stderr line with that prefix reaches this process's stderr while the child still
     runs (the child waits on its stdin until the line has been seen); other lines stay
     collected only."""
-    from dataclasses import replace
+    from companion.flight.autopilot import Autopilot
+    from tests.autopilot_cases import small_config
 
-    from companion.flight.autopilot import Autopilot, AutopilotConfig
-
-    base = AutopilotConfig()
-    small = replace(base, lon_N=1, lat_N=1, coverage_samples=10,
-                    lon_box=tuple(0.1 * x if isinstance(x, float) else tuple(0.1 * y for y in x)
-                                  for x in base.lon_box),
-                    lat_box=tuple(0.1 * x for x in base.lat_box))
-    Autopilot.load(config=small, cache=tmp_path)
+    Autopilot.load(config=small_config(), cache=tmp_path)
     built = capsys.readouterr().err.splitlines()
     assert len(built) >= 3 and all(line.startswith(pair_mod.BUILD_LINE) for line in built)
 
