@@ -476,3 +476,30 @@ def test_listed_walk_is_the_walk_bitwise(autopilot):
                 assert type(z_list) is list and z_list == z_arr.tolist()
                 hits += 1
         assert hits > 400, hits
+
+
+def test_axis_solve_equals_the_law_written_on_arrays(autopilot):
+    """``Axis.solve`` (the float-list step the control loop calls) against the same law written
+    here on arrays: the region and z of the full table search (no hint), the twin's z where it
+    finds none, the first move (``first_input`` for delta-u axes, z's head otherwise), clipped
+    to the input limits, plus trim; on 500 seeded draws per axis inside the explicit box (most
+    of them explicit) and around it. Tolerance 1e-12 (the walk's z is the table's bit for bit:
+    test_hinted_walk_gives_the_full_searchs_region_and_bits_on_a_flight)."""
+    rng = np.random.default_rng(65)                          # seed recorded here
+    for ax in (autopilot.lon, autopilot.lat):
+        ax.reset()
+        lo, hi = ax.mpc._theta_box()
+        mid, half = (lo + hi) / 2, (hi - lo) / 2
+        explicit = 0
+        for k in range(500):
+            theta = mid + half * rng.uniform(-1.0, 1.0, lo.size) * (0.95 if k % 5 else 1.3)
+            u, region, infeasible, _, _, _ = ax.solve(theta.tolist())
+            z, want = ax.solution.evaluate_region(theta, -1, "table")
+            if z is None:
+                z = ax.law.twin.solve(theta)
+            du = ax.mpc.first_input(z, theta) if ax.mpc.delta_u else z[:len(ax._u_trim)]
+            ref = np.clip(du, ax._u_lo, ax._u_hi) + np.asarray(ax._u_trim)
+            assert region == want and not infeasible, (ax.name, k)
+            assert np.abs(np.asarray(u) - ref).max() <= 1e-12, (ax.name, k, u, ref)
+            explicit += region >= 0
+        assert explicit >= 300, (ax.name, explicit)

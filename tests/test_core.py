@@ -195,8 +195,7 @@ def test_a_held_frame_is_answered_before_its_other_work_and_a_control_frame_afte
                 control += 1
             rest = core.complete()
             assert wind.calls == before + 1 and core._deferred is None
-            assert [peer for peer, _ in first + rest] == \
-                [peer for peer, _ in reference.handle(r.raw, r.msg, "bridge")]
+            assert first + rest == reference.handle(r.raw, r.msg, "bridge")
             for a in from_core.parse(first[0][1]):
                 fdm.set_controls(list(a.msg.controls[:4]))
         fdm.step()
