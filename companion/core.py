@@ -32,7 +32,8 @@ With ``hold_until_start`` the first frame is not answered until a mission has be
 the bridge waits in lockstep (re-sending frame 0) while a GCS uploads, arms and starts: the
 flight then does not depend on how long the upload took in wall time (``mpflight fly``).
 
-Truth (component 201: HIL_STATE_QUATERNION, WIND_COV) is logged on /truth/... and never used.
+Truth (component 201: HIL_STATE_QUATERNION, WIND_COV the total wind, DEBUG_VECT ``WIND_MEAN``
+the wind without turbulence) is logged on /truth/... and never used.
 """
 from __future__ import annotations
 
@@ -600,6 +601,8 @@ class Core:
             self.log.location("/truth/location", lat, lon, alt, t)
         elif kind == "WIND_COV":
             self.log.truth("wind", {"wind_ned_mps": [msg.wind_x, msg.wind_y, msg.wind_z]}, t)
+        elif kind == "DEBUG_VECT" and msg.name == "WIND_MEAN":
+            self.log.truth("wind_mean", {"wind_ned_mps": [msg.x, msg.y, msg.z]}, t)
 
     def _on_param(self, name: str, value: float) -> None:
         """EST_TYPE and EST_HORIZON switch the running wind estimator (it restarts from its

@@ -10,8 +10,14 @@ Computed from the log only (so ``mpflight report`` can reuse them on any log):
   not the hold circle after the mission).
 - altitude: true altitude minus the guidance's altitude reference; airspeed: true airspeed
   minus the airspeed reference (same samples).
-- wind: horizontal |estimate - truth| RMS (``/estimator/wind`` vs ``/truth/wind``), samples after
-  the first ``wind_skip_s`` = 20 s of the flight (sim time from the first controlled frame).
+- wind: horizontal |estimate - truth| RMS of the ``/estimator/wind`` samples after the first
+  ``wind_skip_s`` = 20 s of the flight (sim time from the first controlled frame), each against
+  the latest truth sample at or before it. ``wind_rms_error_mps`` is against the MEAN wind
+  (``/truth/wind_mean``: steady wind plus the scenario's gusts, no turbulence), the wind an
+  estimator of a slowly varying disturbance (the MHE on the augmented model, thesis ch. 3; a
+  PX4/ArduPilot EKF) follows; a log without that topic (before it existed) is measured against
+  ``/truth/wind`` as before. ``wind_rms_error_total_mps`` is against the TOTAL wind
+  (``/truth/wind``, Dryden turbulence included). In air without turbulence the two agree.
 - MPC: counts of ``/mpc/output`` records of the MPC axes (one per axis per step), fallbacks
   (source "online"/"fallback": the piqp twin decided) and infeasible steps.
 - constraint violations: truth samples beyond each limit: angle of attack outside the linear
@@ -40,8 +46,11 @@ FALLBACK_SOURCES = ("fallback", "online")
 
 SUMMARY_KEYS = ("completed", "waypoints_total", "waypoints_reached", "sim_seconds",
                 "wall_seconds", "realtime_factor", "cross_track_rms_m", "cross_track_max_m",
-                "altitude_rms_m", "airspeed_rms_mps", "wind_rms_error_mps", "mpc_steps",
-                "mpc_fallbacks", "mpc_infeasible", "constraint_violations", "log")
+                "altitude_rms_m", "airspeed_rms_mps", "wind_rms_error_mps",
+                "wind_rms_error_total_mps", "mpc_steps", "mpc_fallbacks", "mpc_infeasible",
+                "constraint_violations", "log")
+#: the truth wind topics: total (turbulence included) and mean (steady + gusts)
+TRUTH_WIND, TRUTH_WIND_MEAN = "/truth/wind", "/truth/wind_mean"
 
 
 def _rms(x: list[float]) -> float | None:
@@ -73,15 +82,17 @@ def empty_summary(total: int, log: str | None) -> dict[str, Any]:
     return {"completed": False, "waypoints_total": total, "waypoints_reached": 0,
             "sim_seconds": 0.0, "wall_seconds": 0.0, "realtime_factor": 0.0,
             "cross_track_rms_m": None, "cross_track_max_m": None, "altitude_rms_m": None,
-            "airspeed_rms_mps": None, "wind_rms_error_mps": None, "mpc_steps": 0,
+            "airspeed_rms_mps": None, "wind_rms_error_mps": None,
+            "wind_rms_error_total_mps": None, "mpc_steps": 0,
             "mpc_fallbacks": 0, "mpc_infeasible": 0,
             "constraint_violations": {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0,
                                       "actuators": 0}, "log": log}
 
 
 #: the topics the metrics read
-METRIC_TOPICS = ("/guidance/setpoint", "/mission/state", "/truth/state", "/truth/wind",
-                 "/estimator/wind", "/mpc/output", "/mavlink/out/HIL_ACTUATOR_CONTROLS")
+METRIC_TOPICS = ("/guidance/setpoint", "/mission/state", "/truth/state", TRUTH_WIND,
+                 TRUTH_WIND_MEAN, "/estimator/wind", "/mpc/output",
+                 "/mavlink/out/HIL_ACTUATOR_CONTROLS")
 
 
 def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 20.0,
@@ -107,7 +118,10 @@ def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 
     if setpoints:
         out["sim_seconds"] = (setpoints[-1][0] - setpoints[0][0]) * 1e-9
     out.update(_tracking(setpoints, missions, truth))
-    out["wind_rms_error_mps"] = _wind_error(reader, setpoints, wind_skip_s)
+    out["wind_truth"] = mean_wind_topic(reader)
+    out["wind_rms_error_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s))
+    out["wind_rms_error_total_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s,
+                                                       truth_topic=TRUTH_WIND))
     out.update(_mpc_counts(reader))
     out["constraint_violations"] = _violations(reader, truth)
     return out
@@ -157,23 +171,35 @@ def _tracking(setpoints: list, missions: list, truth: list) -> dict[str, Any]:
     return res
 
 
-def _wind_error(reader, setpoints: list, skip_s: float) -> float | None:
-    return _rms(wind_errors(reader, setpoints, skip_s))
+def mean_wind_topic(reader) -> str:
+    """The topic the wind error is measured against: ``/truth/wind_mean`` when the log has it,
+    else (a log from before it existed) ``/truth/wind``."""
+    return TRUTH_WIND_MEAN if TRUTH_WIND_MEAN in reader.info.topic_types else TRUTH_WIND
 
 
-def wind_errors(reader, setpoints: list, skip_s: float = 20.0) -> list[float]:
+def wind_errors(reader, setpoints: list, skip_s: float = 20.0,
+                truth_topic: str | None = None) -> list[float]:
     """Horizontal |estimate - latest truth| (m/s) of every ``/estimator/wind`` sample later than
-    ``skip_s`` after the first setpoint."""
+    ``skip_s`` after the first setpoint; the truth from ``truth_topic`` (default
+    :func:`mean_wind_topic`)."""
     est = _read(reader, "/estimator/wind")
-    truth = _read(reader, "/truth/wind")
+    truth = _read(reader, truth_topic or mean_wind_topic(reader))
     if not (est and truth and setpoints):
         return []
-    t0 = setpoints[0][0] + int(skip_s * 1e9)
+    return horizontal_errors(est, truth, setpoints[0][0] + int(skip_s * 1e9))
+
+
+def horizontal_errors(est: list[tuple[int, Any]], truth: list[tuple[int, Any]],
+                      t0_ns: int) -> list[float]:
+    """sqrt((w_n - t_n)^2 + (w_e - t_e)^2), m/s, of every estimate ``(time ns, {"wind_ned_mps":
+    [n, e, d]})`` at or after ``t0_ns`` against the latest truth sample (same form, times
+    ascending) at or before it; estimates before the first truth or without a value (None: the
+    estimator waiting) are left out."""
     times = [t for t, _ in truth]
     errs = []
     for t, w in est:
         i = _latest(times, t)
-        if t < t0 or i < 0 or w["wind_ned_mps"][0] is None:
+        if t < t0_ns or i < 0 or w["wind_ned_mps"][0] is None:
             continue
         tw = truth[i][1]["wind_ned_mps"]
         errs.append(math.hypot(w["wind_ned_mps"][0] - tw[0], w["wind_ned_mps"][1] - tw[1]))
@@ -196,7 +222,7 @@ def _violations(reader, truth: list) -> dict[str, int]:
     the sample's quaternion gives alpha and sideslip; the quaternion's roll and pitch."""
     counts = {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0, "actuators": 0}
     if truth:
-        alpha, beta, roll, pitch = _air_angles(truth, _read(reader, "/truth/wind"))
+        alpha, beta, roll, pitch = _air_angles(truth, _read(reader, TRUTH_WIND))
         counts["alpha"] = int(np.count_nonzero(~((ALPHA_RANGE[0] <= alpha)
                                                  & (alpha <= ALPHA_RANGE[1]))))
         counts["sideslip"] = int(np.count_nonzero(np.abs(beta) > BETA_MAX))
@@ -244,7 +270,8 @@ def summary_table(s: dict[str, Any]) -> str:
             return " ".join(f"{k}={x}" for k, x in v.items())
         return str(v)
     rows = [(k, s.get(k)) for k in SUMMARY_KEYS]
-    extra = ("cross_track_straight_rms_m", "altitude_max_m", "controllers", "end_reason")
+    extra = ("cross_track_straight_rms_m", "altitude_max_m", "wind_truth", "controllers",
+             "end_reason")
     rows += [(k, s[k]) for k in extra if k in s]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)

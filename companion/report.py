@@ -14,7 +14,8 @@ Figures (PNG, matplotlib's non-interactive Agg backend; simulation time in s on 
 - ``controls.png``: the four normalised actuator commands sent to the bridge (fig. 11.16);
 - ``wind_body.png``: the true wind in body axes (u_w, v_w, w_w) (fig. 11.14);
 - ``wind_estimate.png``: the wind estimate, north/east/down, with its +-2 sigma band, against
-  truth (figs. 12.5-12.12);
+  the true mean wind (steady + gusts) and the true total wind (turbulence included; figs.
+  12.5-12.12);
 - ``mpc_regions.png``: the critical-region id of each MPC axis, fallback steps marked;
 - ``solve_times.png``: MPC and estimator solve times (wall clock, ms, log scale);
 
@@ -31,8 +32,9 @@ from pathlib import Path
 from typing import Any
 
 #: the topics the figures read (docs/topics.md)
-TOPICS = ("/guidance/setpoint", "/truth/state", "/truth/wind", "/estimator/wind", "/mpc/output",
-          "/mission/state", "/mission/waypoints", "/mavlink/out/HIL_ACTUATOR_CONTROLS")
+TOPICS = ("/guidance/setpoint", "/truth/state", "/truth/wind", "/truth/wind_mean",
+          "/estimator/wind", "/mpc/output", "/mission/state", "/mission/waypoints",
+          "/mavlink/out/HIL_ACTUATOR_CONTROLS")
 FIGURES = ("path", "setpoints", "controls", "wind_body", "wind_estimate", "mpc_regions",
            "solve_times")
 
@@ -58,6 +60,7 @@ class LogData:
         self.setpoints = get("/guidance/setpoint")
         self.truth = get("/truth/state")
         self.truth_wind = get("/truth/wind")
+        self.truth_wind_mean = get("/truth/wind_mean")
         self.wind = get("/estimator/wind")
         self.mpc = get("/mpc/output")
         self.missions = get("/mission/state")
@@ -224,14 +227,20 @@ def fig_wind_estimate(d: LogData, plt):
                       is not None else np.nan) for k in range(3)] for _, m in d.wind])
     sigma = np.sqrt(np.clip(var, 0.0, None))
     name = d.wind[-1][1].get("estimator", "?")
-    truth = np.array([m["wind_ned_mps"] for _, m in d.truth_wind]) if d.truth_wind else None
-    tt = np.array([t for t, _ in d.truth_wind]) if d.truth_wind else None
+    # the total wind thin and grey under the mean wind (a log from before it: "truth" alone)
+    truths = [(np.array([t for t, _ in series]), np.array([m["wind_ned_mps"] for _, m in series]),
+               style)
+              for series, style in (
+                  (d.truth_wind, {"color": "0.55", "ls": "-", "lw": 0.6,
+                                  "label": "truth, total" if d.truth_wind_mean else "truth"}),
+                  (d.truth_wind_mean, {"color": "k", "ls": "--", "lw": 1.0,
+                                       "label": "truth, mean (steady + gusts)"})) if series]
     for k, (ax, comp) in enumerate(zip(axes, ("north", "east", "down"))):
         ax.fill_between(te, w[:, k] - 2 * sigma[:, k], w[:, k] + 2 * sigma[:, k], color="r",
                         alpha=0.15, label="estimate +-2 sigma")
         ax.plot(te, w[:, k], "r-", lw=1.0, label=f"estimate ({name})")
-        if truth is not None:
-            ax.plot(tt, truth[:, k], "k--", lw=1.0, label="truth")
+        for tt, truth, style in truths:
+            ax.plot(tt, truth[:, k], **style)
         _style(ax, f"wind {comp} (m/s)")
     return _finish(fig, axes, "Wind estimate vs truth, NED, blowing towards (cf. thesis figs. 12.5-12.12)")
 

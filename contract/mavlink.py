@@ -10,7 +10,9 @@ who                    compid   sends
 companion (autopilot)  1        HEARTBEAT, HIL_ACTUATOR_CONTROLS, GCS telemetry
 bridge sensors         200      HEARTBEAT, HIL_SENSOR, HIL_GPS, ATTITUDE,
                                 GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS
-bridge truth           201      HIL_STATE_QUATERNION, WIND_COV (true wind, NED).
+bridge truth           201      HIL_STATE_QUATERNION, WIND_COV (true total wind,
+                                NED), DEBUG_VECT "WIND_MEAN" (true mean wind:
+                                no turbulence; docs/bridge.md).
                                 Truth is for evaluation and logs only; the
                                 companion must never use it for control or estimation.
 =====================  =======  ===================================================

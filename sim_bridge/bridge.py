@@ -141,6 +141,7 @@ class Bridge:
         self.counters = BridgeCounters()
         self.stop_requested = False
         self._steady_wind = np.asarray(getattr(fdm, "steady_wind_ned", np.zeros(3)), dtype=float)
+        self.encoder.mean_wind_ned = tuple(self._steady_wind.tolist())
         self._last_command_t = 0.0
         self._lost_since: tuple[int, float] | None = None   # (frame, wall time) the link was lost
 
@@ -201,11 +202,14 @@ class Bridge:
             severity, f"bridge: {text}"[:50].encode()))
 
     def _apply_wind(self, t_s: float) -> None:
-        """Steady wind plus the scenario's gusts at ``t_s`` (called only when it has gusts)."""
+        """Steady wind plus the scenario's gusts at ``t_s`` (called only when it has gusts), set
+        on JSBSim's ``atmosphere/wind-*-fps`` for the step from ``t_s``; the next frame's truth
+        reports it as the mean wind (``FrameEncoder.mean_wind_ned``, DEBUG_VECT ``WIND_MEAN``)."""
         w = self._steady_wind.copy()
         for g in self.sc.wind.gusts:
             w += g.velocity(t_s)
         self.fdm.set_steady_wind_ned(w)
+        self.encoder.mean_wind_ned = tuple(w.tolist())
 
     # ------------------------------------------------------------------ controls per mode
     def _controls_for(self, k: int, state: Any, sensor_bytes: bytes, wall0: float,

@@ -18,8 +18,14 @@ Message contents (units as MAVLink defines them):
 - VFR_HUD: airspeed from differential pressure with ISA density at the baro altitude, groundspeed
   and climb from the GNSS, AHRS heading, applied throttle, baro altitude.
 - SYS_STATUS: sensors present/healthy and the bridge's counters (see ``docs/bridge.md``).
-- Truth (component 201): HIL_STATE_QUATERNION (exact state) and WIND_COV (true total wind NED,
-  blowing towards, m/s; variances 0).
+- Truth (component 201): HIL_STATE_QUATERNION (exact state); WIND_COV, the true TOTAL wind
+  (NED, blowing towards, m/s; variances 0): JSBSim's ``atmosphere/total-wind-{north,east,down}-fps``,
+  the steady wind plus gusts plus Dryden turbulence (``atmosphere/turb-*-fps``); and, with it at
+  the same rate, DEBUG_VECT named ``WIND_MEAN``: the true MEAN wind, the same frame's wind
+  without the turbulence: JSBSim's ``atmosphere/wind-{north,east,down}-fps``, which is what the
+  bridge sets (steady + the scenario's gusts, :attr:`FrameEncoder.mean_wind_ned`). So in air
+  without turbulence the two are the same wind, and WIND_COV minus WIND_MEAN is JSBSim's
+  turbulence in the frame's state.
 
 All of a frame's messages go out in ONE datagram, HIL_SENSOR last: it closes the frame, so a
 peer that answers on HIL_SENSOR has seen everything of that frame (and is woken once a frame).
@@ -29,13 +35,14 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+from contract.wind import wind_from
 from sim_bridge.fdm import FDMState
 from sim_bridge.mavlink_io import MavlinkLink, mavlink2
 from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import GnssFix, SensorSuite, isa_density
 
 __all__ = ["frame_time_us", "Schedule", "FrameEncoder", "IMU_FLAGS", "MAG_FLAGS", "BARO_FLAGS",
-           "DIFF_FLAGS"]
+           "DIFF_FLAGS", "WIND_MEAN_NAME"]
 
 IMU_FLAGS = 0x3F            # xacc..zgyro
 MAG_FLAGS = 0x1C0           # xmag, ymag, zmag
@@ -48,6 +55,8 @@ _SENSORS_PRESENT = 0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20
 _HIL_SENSOR = mavlink2.MAVLink_hil_sensor_message
 _ATTITUDE = mavlink2.MAVLink_attitude_message
 _HIL_STATE_QUATERNION = mavlink2.MAVLink_hil_state_quaternion_message
+#: DEBUG_VECT.name of the truth's mean wind (``docs/bridge.md``, ``docs/topics.md``)
+WIND_MEAN_NAME = b"WIND_MEAN"
 
 
 def frame_time_us(k: int, rate_hz: float) -> int:
@@ -141,6 +150,12 @@ class FrameEncoder:
         self._global_position_int = link.queuer(mavlink2.MAVLink_global_position_int_message)
         self._vfr_hud = link.queuer(mavlink2.MAVLink_vfr_hud_message)
         self._wind_cov = link.queuer(mavlink2.MAVLink_wind_cov_message, truth=True)
+        self._wind_mean = link.queuer(mavlink2.MAVLink_debug_vect_message, truth=True)
+        #: the wind without turbulence that the next frame's state was flown in (NED, blowing
+        #: towards, m/s): the scenario's steady wind until the bridge sets gusts on JSBSim
+        #: (``Bridge._apply_wind`` writes here what it writes to ``atmosphere/wind-*-fps``)
+        self.mean_wind_ned: tuple[float, float, float] = tuple(
+            wind_from(scenario.wind.speed_mps, scenario.wind.from_deg).tolist())
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pressure_pa, self.baro_alt_m, self.diff_pa = 0.0, 0.0, 0.0
         self.fix: GnssFix | None = None
@@ -254,3 +269,4 @@ class FrameEncoder:
                 *_i16s(s.ax * g, s.ay * g, s.az * g))
         if sched["wind_cov"].now:
             self._wind_cov(t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0)
+            self._wind_mean(t_us, *self.mean_wind_ned, WIND_MEAN_NAME)

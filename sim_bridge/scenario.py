@@ -195,7 +195,8 @@ class Rates:
     vfr_hud_hz: float = _num(10.0, 0.0, 1000.0, doc="VFR_HUD")
     sys_status_hz: float = _num(1.0, 0.0, 1000.0, doc="SYS_STATUS (carries the counters)")
     hil_state_quaternion_hz: float = _num(50.0, 0.0, 1000.0, doc="truth HIL_STATE_QUATERNION")
-    wind_cov_hz: float = _num(10.0, 0.0, 1000.0, doc="truth WIND_COV (true wind NED)")
+    wind_cov_hz: float = _num(10.0, 0.0, 1000.0,
+                               doc="truth WIND_COV (true wind NED) and DEBUG_VECT `WIND_MEAN`")
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from companion import metrics
@@ -81,3 +82,77 @@ def test_no_truth_wind_means_still_air_and_no_samples_no_counts():
     empty = _Reader({"/truth/wind": [], "/mavlink/out/HIL_ACTUATOR_CONTROLS": []})
     assert metrics._violations(empty, []) == dict.fromkeys(
         ("alpha", "sideslip", "bank", "pitch", "actuators"), 0)
+
+
+# -- the wind error against the mean and the total wind ------------------------------------------
+
+def _wind_log(seed: int = 5, seconds: float = 60.0):
+    """A synthetic flight's wind topics: truth at 10 Hz (mean: a steady 10 m/s easterly-blowing
+    wind plus a 1-cosine gust at 30-35 s; total: mean plus a seeded random-walk "turbulence" of
+    about 2 m/s), an estimate at 20 Hz, 5 ms after each truth-rate tick, that follows the mean
+    within 0.1 m/s noise, is 50 m/s off in the first 20 s (must be skipped) and has one None
+    (the estimator waiting; skipped); setpoints from t = 0.5 s."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * 10)
+    t_truth = [int(k * 1e8) + 500_000_000 for k in range(n)]
+    gust = np.array([0.5 * (1 - math.cos(2 * math.pi * (t * 1e-9 - 30.0) / 5.0))
+                     if 30.0 <= t * 1e-9 <= 35.0 else 0.0 for t in t_truth])
+    mean = np.column_stack([-3.0 * gust, np.full(n, 10.0), np.zeros(n)])
+    turb = np.cumsum(rng.normal(0.0, 0.3, (n, 3)), axis=0)
+    turb -= turb.mean(axis=0)
+    total = mean + turb
+    t_est = [t + d for t in t_truth for d in (5_000_000, 55_000_000)]
+    i_est = np.searchsorted(t_truth, t_est, side="right") - 1
+    est = mean[i_est] + rng.normal(0.0, 0.1, (len(t_est), 3))
+    est[np.array(t_est) < 20.5e9] += 50.0
+    est_records = [(t, {"wind_ned_mps": w.tolist()}) for t, w in zip(t_est, est)]
+    est_records[800] = (est_records[800][0], {"wind_ned_mps": [None, None, None]})
+    topics = {"/estimator/wind": est_records,
+              "/truth/wind": [(t, {"wind_ned_mps": w.tolist()}) for t, w in zip(t_truth, total)],
+              "/truth/wind_mean": [(t, {"wind_ned_mps": w.tolist()}) for t, w in zip(t_truth, mean)],
+              "/guidance/setpoint": [(500_000_000, {})]}
+    return topics, t_est, est, mean, total
+
+
+def _rms_against(t_est, est, t_truth, truth, t0) -> float:
+    """Independent reference: every estimate at or after t0 with a value, against the truth
+    sample at the same or the last earlier time (numpy searchsorted), horizontal RMS."""
+    t_est = np.asarray(t_est)
+    keep = (t_est >= t0) & ~np.isnan(est[:, 0])
+    i = np.searchsorted(t_truth, t_est[keep], side="right") - 1
+    d = est[keep, :2] - truth[i, :2]
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def test_wind_error_is_against_the_mean_wind_and_the_total_is_its_own_key():
+    topics, t_est, est, mean, total = _wind_log()
+    est = est.copy()
+    est[800] = np.nan
+    t_truth = np.array([t for t, _ in topics["/truth/wind"]])
+    t0 = 500_000_000 + 20_000_000_000
+    s = metrics.flight_metrics("synthetic.mcap", 0, reader=_Reader(topics))
+    want_mean = _rms_against(t_est, est, t_truth, mean, t0)
+    want_total = _rms_against(t_est, est, t_truth, total, t0)
+    assert s["wind_rms_error_mps"] == pytest.approx(want_mean, rel=1e-12)
+    assert s["wind_rms_error_total_mps"] == pytest.approx(want_total, rel=1e-12)
+    assert s["wind_truth"] == "/truth/wind_mean"
+    # the estimate follows the mean: about sqrt(2) 0.1 m/s against it, the turbulence against
+    # the total (the skipped first 20 s would add 70 m/s)
+    assert 0.1 < s["wind_rms_error_mps"] < 0.2
+    assert s["wind_rms_error_total_mps"] > 1.0
+    assert set(metrics.SUMMARY_KEYS) <= set(s)
+    assert "wind_rms_error_total_mps" in metrics.summary_table(s)
+
+
+def test_a_log_without_the_mean_wind_is_measured_against_the_total_as_before():
+    topics, t_est, est, _, total = _wind_log(seed=6)
+    del topics["/truth/wind_mean"]
+    est = est.copy()
+    est[800] = np.nan
+    t_truth = np.array([t for t, _ in topics["/truth/wind"]])
+    s = metrics.flight_metrics("old.mcap", 0, reader=_Reader(topics))
+    want = _rms_against(t_est, est, t_truth, total, 500_000_000 + 20_000_000_000)
+    assert s["wind_rms_error_mps"] == pytest.approx(want, rel=1e-12)
+    assert s["wind_rms_error_total_mps"] == s["wind_rms_error_mps"]
+    assert s["wind_truth"] == "/truth/wind"
+    assert metrics.empty_summary(7, None)["wind_rms_error_total_mps"] is None

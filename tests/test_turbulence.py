@@ -81,15 +81,114 @@ def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[float, float, floa
     return tuple(float(np.sqrt(np.mean(e[:, k] ** 2))) for k in range(3))
 
 
-def test_windy_scenario_is_flown_by_the_explicit_law(tmp_path):
+@pytest.fixture(scope="module")
+def windy(tmp_path_factory):
+    """The file's seed 7, flown once for the tests below."""
+    return fly(tmp_path_factory.mktemp("windy"), "windy", "--scenario", str(WINDY))
+
+
+def test_windy_scenario_is_flown_by_the_explicit_law(windy):
     """The file's seed 7: completed, < 3 % of the MPC steps on the online twin (was 45.7 %), the
     MPCs' air-relative states within 0.7/0.5/1.0 m/s RMS of the truth (were 2.35/3.20/2.53)."""
-    run = fly(tmp_path, "windy", "--scenario", str(WINDY))
+    run = windy
     s = _check_windy(run, fallback_share=0.03, xt_rms=3.5, xt_max=20.0, alt_rms=25.0)
     assert s["constraint_violations"]["pitch"] < 50
     u_err, w_err, v_err = air_state_errors(run.log)
     print(f"air-relative state error RMS: u_a {u_err:.2f}, w_a {w_err:.2f}, v_a {v_err:.2f} m/s")
     assert u_err < 0.7 and w_err < 0.5 and v_err < 1.0
+
+
+def _winds(log: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """(log times ns, (n, 3) winds NED m/s) of a wind topic."""
+    from companion.logread import open_log
+    rows = list(open_log(log).json_messages(topic))
+    return (np.array([t for t, _ in rows]),
+            np.array([[np.nan if x is None else x for x in m["wind_ned_mps"]] for _, m in rows]))
+
+
+def _horizontal_rms(t_est, est, t_truth, truth) -> float:
+    """Horizontal RMS of each estimate minus the latest truth sample at or before it."""
+    i = np.searchsorted(t_truth, t_est, side="right") - 1
+    d = est[:, :2] - truth[i, :2]
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def test_truth_mean_wind_is_the_steady_wind_plus_the_gusts_in_the_frame(windy):
+    """The bridge's DEBUG_VECT ``WIND_MEAN`` (component 201) in the flight log, every one: the
+    steady wind plus the file's two gusts as the bridge set them on JSBSim for the step into
+    that frame (at t - 1/120 s, the same one-frame hold as the total wind: sim_bridge/frames.py),
+    to float32 rounding (1e-5 m/s); it goes with every WIND_COV (same frames) and is logged on
+    /truth/wind_mean; WIND_COV minus it is the turbulence (> 1 m/s RMS horizontally here)."""
+    from companion.logread import open_log
+    from contract.wind import wind_from
+    from sim_bridge.frames import frame_time_us
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario(WINDY)
+    fs = sc.physics_rate_hz
+    reader = open_log(windy.log)
+    mean = [m for _, m in reader.json_messages("/mavlink/in/DEBUG_VECT") if m["name"] == "WIND_MEAN"]
+    total = list(reader.json_messages("/mavlink/in/WIND_COV"))
+    assert {m["_compid"] for m in mean} == {201}
+    assert [m["time_usec"] for m in mean] == [m["time_usec"] for _, m in total]
+    assert len(mean) > 10 * 250, "10 Hz over the flight"
+    steady = wind_from(sc.wind.speed_mps, sc.wind.from_deg)
+    got = np.array([[m["x"], m["y"], m["z"]] for m in mean])
+    want = []
+    for m in mean:
+        k = round(m["time_usec"] * fs / 1e6)
+        assert frame_time_us(k, fs) == m["time_usec"]
+        t_set = max(k - 1, 0) / fs          # frame 0 starts in the trimmed steady wind
+        want.append(steady + sum((np.array(g.velocity(t_set)) for g in sc.wind.gusts), np.zeros(3)))
+    want = np.array(want)
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-5)
+    assert np.min(want[:, 0]) < -3.9 and np.min(want[:, 2]) < -1.9, "both gusts are in it"
+    _, logged = _winds(windy.log, "/truth/wind_mean")
+    np.testing.assert_array_equal(logged, got)
+    turb = np.array([[m["wind_x"], m["wind_y"]] for _, m in total]) - got[:, :2]
+    assert math.sqrt(np.mean(np.sum(turb * turb, axis=1))) > 1.0
+
+
+def test_wind_errors_against_the_mean_and_the_total_wind_in_turbulence(windy):
+    """``wind_rms_error_mps`` (against /truth/wind_mean) and ``wind_rms_error_total_mps``
+    (against /truth/wind) equal their computation from the log's topics (rel 1e-9), and differ
+    here (turbulence). What the estimator follows is neither: measured on seeds 7 / 2 / 3,
+
+    | reference | 7 | 2 | 3 |
+    |---|---|---|---|
+    | mean wind (steady + gusts) | 2.37 | 3.43 | 3.21 |
+    | total wind | 3.20 | 2.79 | 3.36 |
+    | total wind, first-order low-pass tau = 20 s | 0.86 | 0.84 | 0.67 |
+
+    JSBSim's Dryden turbulence at 1000 m has a scale length of 1750 ft, about 23 s at 23 m/s:
+    much of its energy is slower than the estimator, which follows it (seed 2's turbulence
+    averages 2.6 m/s east over the flight), so against the mean wind that is error. Bounds: the
+    low-passed figure < 1.2 m/s (40 % over the worst seed), well below both others (< 0.5 of
+    each); the mean-wind figure < 3.0 m/s on seed 7 (2.37: a regression bound only)."""
+    from scipy.signal import lfilter
+
+    from companion.logread import open_log
+
+    s = windy.summary
+    t0 = next(iter(open_log(windy.log).json_messages("/guidance/setpoint")))[0] + 20_000_000_000
+    t_est, est = _winds(windy.log, "/estimator/wind")
+    keep = (t_est >= t0) & ~np.isnan(est[:, 0])
+    t_est, est = t_est[keep], est[keep]
+    t_mean, mean = _winds(windy.log, "/truth/wind_mean")
+    t_total, total = _winds(windy.log, "/truth/wind")
+    e_mean = _horizontal_rms(t_est, est, t_mean, mean)
+    e_total = _horizontal_rms(t_est, est, t_total, total)
+    assert s["wind_rms_error_mps"] == pytest.approx(e_mean, rel=1e-9)
+    assert s["wind_rms_error_total_mps"] == pytest.approx(e_total, rel=1e-9)
+    assert abs(e_mean - e_total) > 0.1
+    dt = float(np.median(np.diff(t_total))) * 1e-9      # 0.1 s: WIND_COV at 10 Hz
+    a = dt / (20.0 + dt)
+    low = lfilter([a], [1.0, a - 1.0], total - total[0], axis=0) + total[0]
+    e_low = _horizontal_rms(t_est, est, t_total, low)
+    print(f"\nwindy wind RMS error: against the mean wind {e_mean:.2f}, the total {e_total:.2f}, "
+          f"the total low-passed at 20 s {e_low:.2f} m/s")
+    assert e_low < 1.2 and e_low < 0.5 * e_mean and e_low < 0.5 * e_total
+    assert e_mean < 3.0
 
 
 @pytest.mark.slow
