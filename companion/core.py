@@ -601,7 +601,7 @@ class Core:
             self.log.location("/truth/location", lat, lon, alt, t)
         elif kind == "WIND_COV":
             self.log.truth("wind", {"wind_ned_mps": [msg.wind_x, msg.wind_y, msg.wind_z]}, t)
-        elif kind == "DEBUG_VECT" and msg.name == "WIND_MEAN":
+        elif kind == "DEBUG_VECT" and msg.name == contract.WIND_MEAN_NAME:
             self.log.truth("wind_mean", {"wind_ned_mps": [msg.x, msg.y, msg.z]}, t)
 
     def _on_param(self, name: str, value: float) -> None:

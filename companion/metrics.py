@@ -13,11 +13,13 @@ Computed from the log only (so ``mpflight report`` can reuse them on any log):
 - wind: horizontal |estimate - truth| RMS of the ``/estimator/wind`` samples after the first
   ``wind_skip_s`` = 20 s of the flight (sim time from the first controlled frame), each against
   the latest truth sample at or before it. ``wind_rms_error_mps`` is against the MEAN wind
-  (``/truth/wind_mean``: steady wind plus the scenario's gusts, no turbulence), the wind an
-  estimator of a slowly varying disturbance (the MHE on the augmented model, thesis ch. 3; a
-  PX4/ArduPilot EKF) follows; a log without that topic (before it existed) is measured against
-  ``/truth/wind`` as before. ``wind_rms_error_total_mps`` is against the TOTAL wind
-  (``/truth/wind``, Dryden turbulence included). In air without turbulence the two agree.
+  (``/truth/wind_mean``: steady wind plus the scenario's gusts, no turbulence: the slowly
+  varying disturbance of the MHE's augmented model, thesis ch. 3); a log without that topic
+  (before it existed) is measured against ``/truth/wind`` as before.
+  ``wind_rms_error_total_mps`` is against the TOTAL wind (``/truth/wind``, Dryden turbulence
+  included). In air without turbulence the two agree. In turbulence the estimator also follows
+  the turbulence slower than itself, which counts as error against the mean wind
+  (``docs/companion.md``, "The wind error").
 - MPC: counts of ``/mpc/output`` records of the MPC axes (one per axis per step), fallbacks
   (source "online"/"fallback": the piqp twin decided) and infeasible steps.
 - constraint violations: truth samples beyond each limit: angle of attack outside the linear

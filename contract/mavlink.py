@@ -57,6 +57,8 @@ SYSTEM_ID = 1
 COMP_AUTOPILOT = 1
 COMP_SENSORS = 200
 COMP_TRUTH = 201
+#: DEBUG_VECT ``name`` of the truth's mean wind (component 201; docs/bridge.md)
+WIND_MEAN_NAME = "WIND_MEAN"
 
 CH_AILERON = 0
 CH_ELEVATOR = 1

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import contract.mavlink as contract
 from contract.wind import wind_from
 from sim_bridge.fdm import FDMState
 from sim_bridge.mavlink_io import MavlinkLink, mavlink2
@@ -42,7 +43,7 @@ from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import GnssFix, SensorSuite, isa_density
 
 __all__ = ["frame_time_us", "Schedule", "FrameEncoder", "IMU_FLAGS", "MAG_FLAGS", "BARO_FLAGS",
-           "DIFF_FLAGS", "WIND_MEAN_NAME"]
+           "DIFF_FLAGS"]
 
 IMU_FLAGS = 0x3F            # xacc..zgyro
 MAG_FLAGS = 0x1C0           # xmag, ymag, zmag
@@ -55,8 +56,7 @@ _SENSORS_PRESENT = 0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20
 _HIL_SENSOR = mavlink2.MAVLink_hil_sensor_message
 _ATTITUDE = mavlink2.MAVLink_attitude_message
 _HIL_STATE_QUATERNION = mavlink2.MAVLink_hil_state_quaternion_message
-#: DEBUG_VECT.name of the truth's mean wind (``docs/bridge.md``, ``docs/topics.md``)
-WIND_MEAN_NAME = b"WIND_MEAN"
+_WIND_MEAN_NAME = contract.WIND_MEAN_NAME.encode()
 
 
 def frame_time_us(k: int, rate_hz: float) -> int:
@@ -151,9 +151,10 @@ class FrameEncoder:
         self._vfr_hud = link.queuer(mavlink2.MAVLink_vfr_hud_message)
         self._wind_cov = link.queuer(mavlink2.MAVLink_wind_cov_message, truth=True)
         self._wind_mean = link.queuer(mavlink2.MAVLink_debug_vect_message, truth=True)
-        #: the wind without turbulence that the next frame's state was flown in (NED, blowing
-        #: towards, m/s): the scenario's steady wind until the bridge sets gusts on JSBSim
-        #: (``Bridge._apply_wind`` writes here what it writes to ``atmosphere/wind-*-fps``)
+        #: the wind without turbulence set on JSBSim for the step being flown, which the next
+        #: frame's truth reports as WIND_MEAN (NED, blowing towards, m/s): the scenario's steady
+        #: wind until the bridge sets gusts (``Bridge._apply_wind`` writes here what it writes
+        #: to ``atmosphere/wind-*-fps``)
         self.mean_wind_ned: tuple[float, float, float] = tuple(
             wind_from(scenario.wind.speed_mps, scenario.wind.from_deg).tolist())
         self.mag: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -269,4 +270,4 @@ class FrameEncoder:
                 *_i16s(s.ax * g, s.ay * g, s.az * g))
         if sched["wind_cov"].now:
             self._wind_cov(t_us, s.wn, s.we, s.wd, 0.0, 0.0, s.alt_m, 0.0, 0.0)
-            self._wind_mean(t_us, *self.mean_wind_ned, WIND_MEAN_NAME)
+            self._wind_mean(t_us, *self.mean_wind_ned, _WIND_MEAN_NAME)
