@@ -12,14 +12,13 @@ Computed from the log only (so ``mpflight report`` can reuse them on any log):
   minus the airspeed reference (same samples).
 - wind: horizontal |estimate - truth| RMS of the ``/estimator/wind`` samples after the first
   ``wind_skip_s`` = 20 s of the flight (sim time from the first controlled frame), each against
-  the latest truth sample at or before it. ``wind_rms_error_mps`` is against the MEAN wind
-  (``/truth/wind_mean``: steady wind plus the scenario's gusts, no turbulence: the slowly
-  varying disturbance of the MHE's augmented model, thesis ch. 3); a log without that topic
-  (before it existed) is measured against ``/truth/wind`` as before.
-  ``wind_rms_error_total_mps`` is against the TOTAL wind (``/truth/wind``, Dryden turbulence
-  included). In air without turbulence the two agree. In turbulence the estimator also follows
-  the turbulence slower than itself, which counts as error against the mean wind
-  (``docs/companion.md``, "The wind error").
+  the latest truth sample at or before it. ``wind_rms_error_mps`` is against the wind at the
+  aircraft (``/truth/wind``, Dryden turbulence included); ``wind_rms_error_mean_mps`` against
+  the MEAN wind (``/truth/wind_mean``: steady wind plus the scenario's gusts, no turbulence;
+  None for a log from before it existed). Without turbulence the two agree. In turbulence the
+  estimator also follows the turbulence slower than itself, which counts as error against the
+  mean wind, and the faster part counts against the total (``docs/companion.md``, "The wind
+  error").
 - MPC: counts of ``/mpc/output`` records of the MPC axes (one per axis per step), fallbacks
   (source "online"/"fallback": the piqp twin decided) and infeasible steps.
 - constraint violations: truth samples beyond each limit: angle of attack outside the linear
@@ -49,7 +48,7 @@ FALLBACK_SOURCES = ("fallback", "online")
 SUMMARY_KEYS = ("completed", "waypoints_total", "waypoints_reached", "sim_seconds",
                 "wall_seconds", "realtime_factor", "cross_track_rms_m", "cross_track_max_m",
                 "altitude_rms_m", "airspeed_rms_mps", "wind_rms_error_mps",
-                "wind_rms_error_total_mps", "mpc_steps", "mpc_fallbacks", "mpc_infeasible",
+                "wind_rms_error_mean_mps", "mpc_steps", "mpc_fallbacks", "mpc_infeasible",
                 "constraint_violations", "log")
 #: the truth wind topics: total (turbulence included) and mean (steady + gusts)
 TRUTH_WIND, TRUTH_WIND_MEAN = "/truth/wind", "/truth/wind_mean"
@@ -85,7 +84,7 @@ def empty_summary(total: int, log: str | None) -> dict[str, Any]:
             "sim_seconds": 0.0, "wall_seconds": 0.0, "realtime_factor": 0.0,
             "cross_track_rms_m": None, "cross_track_max_m": None, "altitude_rms_m": None,
             "airspeed_rms_mps": None, "wind_rms_error_mps": None,
-            "wind_rms_error_total_mps": None, "mpc_steps": 0,
+            "wind_rms_error_mean_mps": None, "mpc_steps": 0,
             "mpc_fallbacks": 0, "mpc_infeasible": 0,
             "constraint_violations": {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0,
                                       "actuators": 0}, "log": log}
@@ -120,10 +119,9 @@ def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 
     if setpoints:
         out["sim_seconds"] = (setpoints[-1][0] - setpoints[0][0]) * 1e-9
     out.update(_tracking(setpoints, missions, truth))
-    out["wind_truth"] = mean_wind_topic(reader)
     out["wind_rms_error_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s))
-    out["wind_rms_error_total_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s,
-                                                       truth_topic=TRUTH_WIND))
+    out["wind_rms_error_mean_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s,
+                                                      truth_topic=TRUTH_WIND_MEAN))
     out.update(_mpc_counts(reader))
     out["constraint_violations"] = _violations(reader, truth)
     return out
@@ -173,19 +171,13 @@ def _tracking(setpoints: list, missions: list, truth: list) -> dict[str, Any]:
     return res
 
 
-def mean_wind_topic(reader) -> str:
-    """The topic the wind error is measured against: ``/truth/wind_mean`` when the log has it,
-    else (a log from before it existed) ``/truth/wind``."""
-    return TRUTH_WIND_MEAN if TRUTH_WIND_MEAN in reader.info.topic_types else TRUTH_WIND
-
-
 def wind_errors(reader, setpoints: list, skip_s: float = 20.0,
-                truth_topic: str | None = None) -> list[float]:
+                truth_topic: str = TRUTH_WIND) -> list[float]:
     """Horizontal |estimate - latest truth| (m/s) of every ``/estimator/wind`` sample later than
-    ``skip_s`` after the first setpoint; the truth from ``truth_topic`` (default
-    :func:`mean_wind_topic`)."""
+    ``skip_s`` after the first setpoint; the truth from ``truth_topic`` (default the total
+    wind; [] when the log lacks the topic)."""
     est = _read(reader, "/estimator/wind")
-    truth = _read(reader, truth_topic or mean_wind_topic(reader))
+    truth = _read(reader, truth_topic)
     if not (est and truth and setpoints):
         return []
     return horizontal_errors(est, truth, setpoints[0][0] + int(skip_s * 1e9))
@@ -272,8 +264,7 @@ def summary_table(s: dict[str, Any]) -> str:
             return " ".join(f"{k}={x}" for k, x in v.items())
         return str(v)
     rows = [(k, s.get(k)) for k in SUMMARY_KEYS]
-    extra = ("cross_track_straight_rms_m", "altitude_max_m", "wind_truth", "controllers",
-             "end_reason")
+    extra = ("cross_track_straight_rms_m", "altitude_max_m", "controllers", "end_reason")
     rows += [(k, s[k]) for k in extra if k in s]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)

@@ -30,9 +30,9 @@ OPEN_LOOP_NOTE = ("open loop: the aircraft's response (sensors, truth) is the lo
 
 #: comparison rows: (label, summary key from companion.metrics or this module)
 COMPARISON_ROWS = (
-    ("wind estimate horizontal RMS error vs mean wind (m/s)", "wind_rms_error_mps"),
-    ("wind estimate horizontal RMS error vs total wind (m/s)", "wind_rms_error_total_mps"),
-    ("wind estimate max horizontal error vs mean wind (m/s)", "wind_max_error_mps"),
+    ("wind estimate horizontal RMS error vs truth (m/s)", "wind_rms_error_mps"),
+    ("wind estimate horizontal RMS error vs mean wind (m/s)", "wind_rms_error_mean_mps"),
+    ("wind estimate max horizontal error vs truth (m/s)", "wind_max_error_mps"),
     ("cross-track RMS, truth vs setpoint path (m)", "cross_track_rms_m"),
     ("cross-track max (m)", "cross_track_max_m"),
     ("altitude RMS vs setpoint (m)", "altitude_rms_m"),

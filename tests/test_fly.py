@@ -47,10 +47,9 @@ def _check_flight(run, wind: str) -> None:
     assert s["altitude_rms_m"] < ALT_RMS_M
     assert s["airspeed_rms_mps"] < ASPD_RMS_MPS
     assert s["wind_rms_error_mps"] is not None and s["wind_rms_error_mps"] <= WIND_RMS_MPS
-    # no turbulence: the mean wind (steady, the headline figure's truth) is the total wind, to
-    # float32 rounding (about 1e-6 m/s at 10 m/s)
-    assert s["wind_truth"] == "/truth/wind_mean"
-    assert s["wind_rms_error_total_mps"] == pytest.approx(s["wind_rms_error_mps"], abs=1e-4)
+    # no turbulence: the mean wind (steady + gusts) is the total wind, to float32 rounding
+    # (about 1e-6 m/s at 10 m/s)
+    assert s["wind_rms_error_mean_mps"] == pytest.approx(s["wind_rms_error_mps"], abs=1e-4)
 
 
 @pytest.fixture(scope="module")

@@ -124,7 +124,7 @@ def _rms_against(t_est, est, t_truth, truth, t0) -> float:
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
-def test_wind_error_is_against_the_mean_wind_and_the_total_is_its_own_key():
+def test_wind_error_is_against_the_total_wind_and_the_mean_wind_is_its_own_key():
     topics, t_est, est, mean, total = _wind_log()
     est = est.copy()
     est[800] = np.nan
@@ -133,18 +133,17 @@ def test_wind_error_is_against_the_mean_wind_and_the_total_is_its_own_key():
     s = metrics.flight_metrics("synthetic.mcap", 0, reader=_Reader(topics))
     want_mean = _rms_against(t_est, est, t_truth, mean, t0)
     want_total = _rms_against(t_est, est, t_truth, total, t0)
-    assert s["wind_rms_error_mps"] == pytest.approx(want_mean, rel=1e-12)
-    assert s["wind_rms_error_total_mps"] == pytest.approx(want_total, rel=1e-12)
-    assert s["wind_truth"] == "/truth/wind_mean"
+    assert s["wind_rms_error_mps"] == pytest.approx(want_total, rel=1e-12)
+    assert s["wind_rms_error_mean_mps"] == pytest.approx(want_mean, rel=1e-12)
     # the estimate follows the mean: about sqrt(2) 0.1 m/s against it, the turbulence against
     # the total (the skipped first 20 s would add 70 m/s)
-    assert 0.1 < s["wind_rms_error_mps"] < 0.2
-    assert s["wind_rms_error_total_mps"] > 1.0
+    assert 0.1 < s["wind_rms_error_mean_mps"] < 0.2
+    assert s["wind_rms_error_mps"] > 1.0
     assert set(metrics.SUMMARY_KEYS) <= set(s)
-    assert "wind_rms_error_total_mps" in metrics.summary_table(s)
+    assert "wind_rms_error_mean_mps" in metrics.summary_table(s)
 
 
-def test_a_log_without_the_mean_wind_is_measured_against_the_total_as_before():
+def test_a_log_without_the_mean_wind_has_no_mean_wind_error():
     topics, t_est, est, _, total = _wind_log(seed=6)
     del topics["/truth/wind_mean"]
     est = est.copy()
@@ -153,6 +152,5 @@ def test_a_log_without_the_mean_wind_is_measured_against_the_total_as_before():
     s = metrics.flight_metrics("old.mcap", 0, reader=_Reader(topics))
     want = _rms_against(t_est, est, t_truth, total, 500_000_000 + 20_000_000_000)
     assert s["wind_rms_error_mps"] == pytest.approx(want, rel=1e-12)
-    assert s["wind_rms_error_total_mps"] == s["wind_rms_error_mps"]
-    assert s["wind_truth"] == "/truth/wind"
-    assert metrics.empty_summary(7, None)["wind_rms_error_total_mps"] is None
+    assert s["wind_rms_error_mean_mps"] is None
+    assert metrics.empty_summary(7, None)["wind_rms_error_mean_mps"] is None

@@ -78,9 +78,9 @@ def test_first_difference_names_index_type_and_field(flights):
     assert first_difference(logged, list(logged)) is None
 
 
-def _wind_errors(log, truth_topic: str = "/truth/wind_mean") -> list[float]:
+def _wind_errors(log, truth_topic: str = "/truth/wind") -> list[float]:
     """Horizontal |estimate - latest truth| after 20 s of setpoints, computed here from scratch
-    (truth: the mean wind, or ``truth_topic``)."""
+    (truth: the total wind, or ``truth_topic``)."""
     from mcap.reader import make_reader
     est, truth, first_sp = [], [], None
     with open(log, "rb") as f:
@@ -123,8 +123,8 @@ def test_what_if_other_estimator_changes_the_wind_estimate_and_compares_from_the
     p = mpflight("replay", str(log), "-o", str(out), "--estimator", "kf", "--summary", str(summary))
     assert p.returncode == 0, p.stdout + p.stderr
     assert "open loop: the aircraft's response" in p.stdout
+    assert "| wind estimate horizontal RMS error vs truth (m/s) |" in p.stdout
     assert "| wind estimate horizontal RMS error vs mean wind (m/s) |" in p.stdout
-    assert "| wind estimate horizontal RMS error vs total wind (m/s) |" in p.stdout
     assert "first change: outbound message" in p.stdout
     old = [w for _, w in open_log(log).json_messages("/estimator/wind")]
     new = [w for _, w in open_log(out).json_messages("/estimator/wind")]
@@ -144,9 +144,9 @@ def test_what_if_other_estimator_changes_the_wind_estimate_and_compares_from_the
         rms = math.sqrt(sum(e * e for e in errs) / len(errs))
         assert cmp["wind_rms_error_mps"][key] == pytest.approx(rms, rel=1e-9)
         assert cmp["wind_max_error_mps"][key] == pytest.approx(max(errs), rel=1e-9)
-        total = _wind_errors(path, "/truth/wind")
-        assert cmp["wind_rms_error_total_mps"][key] == pytest.approx(
-            math.sqrt(sum(e * e for e in total) / len(total)), rel=1e-9)
+        mean = _wind_errors(path, "/truth/wind_mean")
+        assert cmp["wind_rms_error_mean_mps"][key] == pytest.approx(
+            math.sqrt(sum(e * e for e in mean) / len(mean)), rel=1e-9)
         steps, changes = _mpc(path)
         assert cmp["mpc_steps"][key] == steps and cmp["mpc_region_changes"][key] == changes
     assert cmp["wind_rms_error_mps"]["logged"] != cmp["wind_rms_error_mps"]["replayed"]

@@ -150,8 +150,8 @@ def test_truth_mean_wind_is_the_steady_wind_plus_the_gusts_in_the_frame(windy):
 
 
 def test_wind_errors_against_the_mean_and_the_total_wind_in_turbulence(windy):
-    """``wind_rms_error_mps`` (against /truth/wind_mean) and ``wind_rms_error_total_mps``
-    (against /truth/wind) equal their computation from the log's topics (rel 1e-9), and differ
+    """``wind_rms_error_mps`` (against /truth/wind, the total) and ``wind_rms_error_mean_mps``
+    (against /truth/wind_mean) equal their computation from the log's topics (rel 1e-9), and differ
     here (turbulence). What the estimator follows is neither: measured on seeds 7 / 2 / 3,
 
     | reference | 7 | 2 | 3 |
@@ -178,8 +178,8 @@ def test_wind_errors_against_the_mean_and_the_total_wind_in_turbulence(windy):
     t_total, total = _winds(windy.log, "/truth/wind")
     e_mean = _horizontal_rms(t_est, est, t_mean, mean)
     e_total = _horizontal_rms(t_est, est, t_total, total)
-    assert s["wind_rms_error_mps"] == pytest.approx(e_mean, rel=1e-9)
-    assert s["wind_rms_error_total_mps"] == pytest.approx(e_total, rel=1e-9)
+    assert s["wind_rms_error_mps"] == pytest.approx(e_total, rel=1e-9)
+    assert s["wind_rms_error_mean_mps"] == pytest.approx(e_mean, rel=1e-9)
     assert abs(e_mean - e_total) > 0.1
     dt = float(np.median(np.diff(t_total))) * 1e-9      # 0.1 s: WIND_COV at 10 Hz
     a = dt / (20.0 + dt)
