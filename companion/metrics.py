@@ -264,7 +264,8 @@ def summary_table(s: dict[str, Any]) -> str:
             return " ".join(f"{k}={x}" for k, x in v.items())
         return str(v)
     rows = [(k, s.get(k)) for k in SUMMARY_KEYS]
-    extra = ("cross_track_straight_rms_m", "altitude_max_m", "controllers", "end_reason")
+    extra = ("cross_track_straight_rms_m", "altitude_max_m", "startup_seconds", "controllers",
+             "end_reason")
     rows += [(k, s[k]) for k in extra if k in s]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)

@@ -237,14 +237,15 @@ def run(args: argparse.Namespace) -> int:
     seen: dict = {}
     try:
         pair.start()
+        seen["startup_seconds"] = time.perf_counter() - wall0
         if "foxglove" in pair.ports:
             print(f"mpflight fly: Foxglove live view at {pair.ports['foxglove']}", file=sys.stderr)
-        seen = fly(pair, client, mission, args.max_sim_s, args.timeout)
+        seen.update(fly(pair, client, mission, args.max_sim_s, args.timeout))
     except (GcsError, RuntimeError) as exc:
         print(f"mpflight fly: {exc}", file=sys.stderr)
-        seen = {"end_reason": f"error: {exc}"}
+        seen["end_reason"] = f"error: {exc}"
     except KeyboardInterrupt:
-        seen = {"end_reason": "interrupted"}
+        seen["end_reason"] = "interrupted"
     finally:
         pair.stop()
         client.close()

@@ -35,6 +35,8 @@ def _check_flight(run, wind: str) -> None:
     assert s["mpc_infeasible"] == 0
     assert s["constraint_violations"]["actuators"] == 0
     assert s["controllers"] == ["mpc_lat", "mpc_lon"]
+    # start-up (a first controller build included) is a part of the wall time, before the flight
+    assert 0.0 < s["startup_seconds"] < s["wall_seconds"] - s["sim_seconds"] / 1000.0
     print(f"\nwind {wind}: cross-track RMS {s['cross_track_rms_m']:.2f} m (straight "
           f"{s['cross_track_straight_rms_m']:.2f}), max {s['cross_track_max_m']:.2f} m, altitude "
           f"RMS {s['altitude_rms_m']:.2f} m, airspeed RMS {s['airspeed_rms_mps']:.2f} m/s, "
