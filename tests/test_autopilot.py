@@ -503,3 +503,87 @@ def test_axis_solve_equals_the_law_written_on_arrays(autopilot):
             assert np.abs(np.asarray(u) - ref).max() <= 1e-12, (ax.name, k, u, ref)
             explicit += region >= 0
         assert explicit >= 300, (ax.name, explicit)
+
+
+# ----------------------------------------------------------------------------------------------
+# turns: the longitudinal law on deviations from the steady coordinated turn
+# ----------------------------------------------------------------------------------------------
+
+def test_steady_turn_offsets_are_a_steady_turn_of_jsbsim():
+    """``SteadyTurn.offsets`` against the nonlinear model: JSBSim put into the level
+    coordinated turn at +-25 and +-32 deg of bank (turn rates of g tan(phi) / V, the trim's
+    airspeed and alpha plus the offsets' dw, dtheta, d delta_e, d delta_t) has body
+    accelerations u', w' under 0.1 m/s^2, q' under 0.06 rad/s^2 and a climb rate under
+    0.15 m/s, each at most a third of the wings-level trim's banked into the same turn (w'
+    0.99 m/s^2 at 25 deg: the lift the turn lacks; the climb rate left at 32 deg, about
+    0.1 m/s, is the second-order dw (1 - cos(phi)) the linear rows leave out). Either way round:
+    the offsets are not even in the bank (the yaw rate's pitching moment, A_q,r = 0.95 1/s,
+    changes sign with the turn); at -35 deg the elevator the turn needs, -26 deg, is beyond
+    its 25 deg limit. Zero at wings level."""
+    from companion.flight.steady_turn import SteadyTurn
+    from sim_bridge.fdm import AerosondeFDM, AirState
+    from sim_bridge.linearize import controls_from_inputs
+    from sim_bridge.trim import evaluate
+    model = LinearModel.load(DEFAULT_MODEL)
+    t, turn, fdm = model.trim, SteadyTurn(model), AerosondeFDM()
+    assert turn.offsets(0.0, 23.0) == [0.0] * 5
+    V, g, theta0 = t["airspeed"], 9.80665, t["theta"]
+
+    def residual(phi: float, offsets: list[float]) -> np.ndarray:
+        dw, _, dtheta, d_e, d_t = offsets
+        rate = g * math.tan(phi) / V
+        omega = rate * np.array([-math.sin(theta0), math.sin(phi) * math.cos(theta0),
+                                 math.cos(phi) * math.cos(theta0)])
+        u, v, w, theta = t["u"], t["v"], t["w"] + dw, theta0 + dtheta
+        state = AirState(lat_rad=0.0, lon_rad=0.0, alt_m=1000.0,
+                         euler=np.array([phi, theta, 0.0]), vel_air_body=np.array([u, v, w]),
+                         omega_body=omega)
+        controls = controls_from_inputs(np.array([t["delta_e"] + d_e, t["delta_a"],
+                                                  t["delta_r"], t["delta_t"] + d_t]))
+        a = evaluate(fdm, state, controls, (0.0, 0.0, 0.0))
+        h_dot = (u * math.sin(theta) - v * math.sin(phi) * math.cos(theta)
+                 - w * math.cos(phi) * math.cos(theta))
+        return np.abs([a[0], a[2], a[4], h_dot])
+
+    for bank in (25 * DEG, 32 * DEG, -25 * DEG, -32 * DEG):
+        trimmed, level = residual(bank, turn.offsets(bank, V)), residual(bank, [0.0] * 5)
+        assert np.all(trimmed < [0.1, 0.1, 0.06, 0.15]), (bank, trimmed)
+        assert np.all(trimmed <= 0.33 * level), (bank, trimmed, level)
+
+
+def test_turn_trim_holds_the_altitude_through_bank_steps(autopilot):
+    """Bank steps of +30 and -30 deg (20 s each) on the true state in calm air: with the
+    longitudinal law on deviations from the steady turn the altitude stays within 0.6 m of
+    its setpoint; on wings-level deviations (``turn_trim`` off: the law before) it lost 1.85 m,
+    measured in the same run (bound: more than 1.2 m)."""
+    off = Autopilot(autopilot.model, replace(autopilot.config, turn_trim=False), autopilot.lon,
+                    autopilot.lat, autopilot.info)
+
+    def ref(t):
+        bank = 30 * DEG if 5 <= t < 25 else (-30 * DEG if 35 <= t < 55 else 0.0)
+        return Setpoint(airspeed=23.0, altitude=1000.0, bank=bank)
+    with_trim, without = (np.abs(fly(ap, (0.0, 0.0, 0.0), end=65.0, ref=ref)["h"] - 1000.0).max()
+                          for ap in (autopilot, off))
+    print(f"\nbank steps +-30 deg: altitude error max {with_trim:.2f} m with the turn trim, "
+          f"{without:.2f} m without")
+    assert with_trim < 0.6 and without > 1.2
+    autopilot.reset()
+
+
+def test_axis_input_offset_is_added_before_the_clip_and_held_as_flown(autopilot):
+    """``Axis.solve(theta, offset)``: the law's first move plus the offset, clipped to the
+    input limits; the input held on a failure is that clipped sum, not the sum plus the offset
+    again."""
+    ax = autopilot.lon
+    ax.reset()
+    theta = [0.0] * ax.mpc.n_theta
+    base = ax.solve(theta)[0]
+    shifted = ax.solve(theta, [0.01, -0.02])[0]
+    assert shifted == pytest.approx([base[0] + 0.01, base[1] - 0.02], abs=1e-12)
+    hi = ax._u_hi[1] - ax._u_trim[1] + 1.0                 # far beyond the throttle's limit
+    clipped = ax.solve(theta, [0.0, hi])
+    assert clipped[0][1] == pytest.approx(ax._u_trim[1] + ax._u_hi[1]) and clipped[4]
+    assert ax._last[1] == pytest.approx(ax._u_hi[1])
+    held = ax.solve([math.nan] * ax.mpc.n_theta, [0.01, 0.01])
+    assert held[2] and held[0] == clipped[0]
+    ax.reset()

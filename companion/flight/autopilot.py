@@ -69,6 +69,7 @@ from typing import Any, Callable
 import numpy as np
 
 from companion.flight.air_data import AirData
+from companion.flight.steady_turn import SteadyTurn
 from companion.flight.state import STATE_NAMES
 
 GRAVITY = 9.80665
@@ -83,7 +84,8 @@ LAT_INPUTS = ("delta_a", "delta_r")
 _WIND_SLOT = {"wind_u": "u", "wind_v": "v", "wind_w": "w"}
 CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 #: configuration fields used at run time only: changing them never rebuilds the controllers
-RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band")
+RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band",
+                  "turn_trim")
 _PSI = STATE_NAMES.index("psi")
 #: the setpoint deviations are clamped to this fraction of their explicit box (inside it, off
 #: its facets)
@@ -129,6 +131,9 @@ class AutopilotConfig:
     #: airspeed band (m/s) around the setpoint beyond which the altitude reference yields to
     #: the airspeed's excess or lack of energy (:meth:`Autopilot._energy_exchange`)
     energy_band: tuple = (3.0, 9.0)
+    #: the longitudinal law given deviations from the steady coordinated turn at the present
+    #: bank, not from wings-level trim (``companion.flight.steady_turn``)
+    turn_trim: bool = True
     coverage_samples: int = 300
     seed: int = 0
 
@@ -359,9 +364,13 @@ class Axis:
         self._hint = -1
         return True
 
-    def solve(self, theta: list[float]) -> tuple[list[float], int, bool, float, bool, float]:
+    def solve(self, theta: list[float], offset: list[float] | None = None
+              ) -> tuple[list[float], int, bool, float, bool, float]:
         """:meth:`step` on a float list, without the result object, the control step's call:
         (absolute inputs, region (-1: online twin), infeasible, slack, clipped, solve time s).
+        ``offset``: added to the law's input deviations before the clip (the steady turn's
+        trim, for a law given the deviations from it); the last good input held on a failure
+        is the clipped sum.
 
         Kept lean (the law itself takes ~2 us, docs/mpqp.md): no numpy call but the law's own
         (a cold numpy call costs microseconds: docs/autopilot.md); finiteness by a sum (finite
@@ -384,11 +393,13 @@ class Axis:
         zl = z if z is None or type(z) is list else z.tolist()      # the twin's: an array
         infeasible = zl is None or not _all_finite(zl)
         if infeasible:
-            du, slack = self._last, 0.0
+            du, slack, offset = self._last, 0.0, None
         elif mpc.delta_u:
             du, slack = mpc.first_input(z, array).tolist(), zl[-1]
         else:                                      # the first move is z's head
             du, slack = zl[:len(self._u_trim)], zl[-1]
+        if offset is not None:
+            du = [v + o for v, o in zip(du, offset)]
         u, last, clipped = [], [], False
         for v, lo, hi, trim in zip(du, self._u_lo, self._u_hi, self._u_trim):
             c = lo if v < lo else hi if v > hi else v
@@ -540,6 +551,7 @@ class Autopilot:
                                  ("u", "w", "q", "theta", "v", "p", "r", "phi", "airspeed"))
         self._cos_alpha_trim = math.cos(model.trim["alpha"])
         self._air = AirData(model, LON_INPUTS + LAT_INPUTS)
+        self._turn = SteadyTurn(model, LON_INPUTS, cfg.bank_limit) if cfg.turn_trim else None
         self._xi = [0.0, 0.0, 0.0]        # xi_u, xi_h, xi_phi
         self._xi_hi = (cfg.lon_box[5], cfg.lon_box[6], cfg.lat_box[4])
         #: the setpoint deviations' clamps (e_h m, s m/s): inside the explicit box, so that a
@@ -653,8 +665,8 @@ class Autopilot:
         # with air data the pitot's speed is in ``air``; without a wind estimate the wind is
         # then calm (only its vertical rate is used), not the pitot-only along-body part
         wind = self._wind(x, wind_body, None if air is not None else airspeed)
-        lon_theta, lat_theta, e_h_integrated = self._mpc_states(x, ref, wind, air)
-        lon = self.lon.solve(lon_theta)
+        lon_theta, lat_theta, e_h_integrated, turn = self._mpc_states(x, ref, wind, air)
+        lon = self.lon.solve(lon_theta, turn)
         lat = self.lat.solve(lat_theta)
         self._integrate(lon_theta, lat_theta, e_h_integrated)
         c = self.counters
@@ -689,12 +701,15 @@ class Autopilot:
 
     def _mpc_states(self, x: list[float], ref: Setpoint, wind: list[float],
                     air: list[float] | None = None
-                    ) -> tuple[list[float], list[float], float]:
+                    ) -> tuple[list[float], list[float], float, list[float] | None]:
         """The parameters theta = [x; d] of the longitudinal and lateral MPCs (module
         docstring), as float lists; ``x`` the model state (absolute, in ``STATE_NAMES``
         order), ``wind`` body axes; ``air`` the air data's velocity deviations (None: ground
         velocity minus ``wind``). Third: the altitude error xi_h integrates (:meth:`_integrate`;
-        inf while the reference yields to the airspeed). No side effects."""
+        inf while the reference yields to the airspeed). Fourth: the steady turn's input trim
+        [d delta_e, d delta_t] (``companion.flight.steady_turn``), whose state offsets
+        the longitudinal w_a, q, theta are taken from (None: wings-level trim,
+        ``turn_trim`` off). No side effects."""
         u, w, q, theta, h, v, p, r, phi, _ = x
         t_u, t_w, t_q, t_theta, t_v, t_p, t_r, t_phi, t_airspeed = self._trim_lists
         if air is None:
@@ -717,10 +732,14 @@ class Autopilot:
         e_h = _clamp(e_h + yielded, self._e_h_max)
         s = _clamp(self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0), self._s_max)
         xi = self._xi
-        lon = [u_a, w_a, q - t_q, theta - t_theta, e_h, xi[0], xi[1], s, r_u]
+        dq, dtheta, turn = q - t_q, theta - t_theta, None
+        if self._turn is not None:
+            o_w, o_q, o_theta, d_e, d_t = self._turn.offsets(phi, airspeed)
+            w_a, dq, dtheta, turn = w_a - o_w, dq - o_q, dtheta - o_theta, [d_e, d_t]
+        lon = [u_a, w_a, dq, dtheta, e_h, xi[0], xi[1], s, r_u]
         phi_r = self.bank_reference(x, ref, airspeed)
         lat = [v_a, p - t_p, r - t_r, phi - t_phi, xi[2], phi_r]
-        return lon, lat, e_h_integrated
+        return lon, lat, e_h_integrated, turn
 
     def _energy_exchange(self, airspeed: float, v_ref: float) -> float:
         """The altitude (m) the altitude reference yields to the airspeed's energy beyond the
