@@ -14,7 +14,7 @@ steady pitch rate as the nose rising and lacks the lift the bank takes. The turn
 |---|---|---|
 | wind-estimate path (before the air data) | 0.39 / 1.29 | 0.76 |
 | air data (before this change) | 0.51 / 1.73 | 0.78 |
-| air data and turn trim | 0.39 / 1.13 | 0.95 |
+| air data and turn trim | 0.40 / 1.15 | 0.93 |
 | bound | <= 0.42 / < 1.4 | (test_fly: < 2) |
 """
 from __future__ import annotations
@@ -64,8 +64,8 @@ def calm(tmp_path_factory):
 
 
 def test_calm_altitude_rms_is_back_with_the_air_data(calm):
-    """Altitude RMS <= 0.42 m (0.51 with the air data on the wings-level law, 0.39 before the
-    air data), max < 1.4 m (1.73), the mission completed without fallbacks."""
+    """Altitude RMS <= 0.42 m (0.40; 0.51 with the air data on the wings-level law, 0.39
+    before the air data), max < 1.4 m (1.15; 1.73), the mission completed without fallbacks."""
     s = calm.summary
     assert s is not None and calm.returncode == 0, calm.stderr[-3000:]
     print(f"\ncalm: altitude RMS {s['altitude_rms_m']:.3f} m, max {s['altitude_max_m']:.2f} m, "

@@ -510,16 +510,16 @@ def test_axis_solve_equals_the_law_written_on_arrays(autopilot):
 # ----------------------------------------------------------------------------------------------
 
 def test_steady_turn_offsets_are_a_steady_turn_of_jsbsim():
-    """``SteadyTurn.offsets`` against the nonlinear model: JSBSim put into the level
-    coordinated turn at +-25 and +-32 deg of bank (turn rates of g tan(phi) / V, the trim's
-    airspeed and alpha plus the offsets' dw, dtheta, d delta_e, d delta_t) has body
-    accelerations u', w' under 0.1 m/s^2, q' under 0.06 rad/s^2 and a climb rate under
-    0.15 m/s, each at most a third of the wings-level trim's banked into the same turn (w'
-    0.99 m/s^2 at 25 deg: the lift the turn lacks; the climb rate left at 32 deg, about
-    0.1 m/s, is the second-order dw (1 - cos(phi)) the linear rows leave out). Either way round:
-    the offsets are not even in the bank (the yaw rate's pitching moment, A_q,r = 0.95 1/s,
-    changes sign with the turn); at -35 deg the elevator the turn needs, -26 deg, is beyond
-    its 25 deg limit. Zero at wings level."""
+    """``SteadyTurn.offsets`` against the nonlinear model: JSBSim put into the coordinated turn
+    at +-25 and +-32 deg of bank (turn rates of g tan(phi) / V; the trim's airspeed, pitch and
+    alpha but for the offset dw; the trim's inputs plus d delta_e, d delta_t) has body
+    accelerations u', w' and q' under 0.06 (m/s^2, rad/s^2), each at most a fifth of the
+    wings-level trim's banked into the same turn (w' 0.96-1.67 m/s^2 there: the lift the turn
+    lacks), and climbs at the offsets' ds within 0.02 m/s (ds, what the wings-level altitude
+    row misses, goes to the law's vertical-rate disturbance s). Either way round: the offsets
+    are not even in the bank (the yaw rate's pitching moment, A_q,r = 0.95 1/s, changes sign
+    with the turn); at -35 deg the elevator the turn needs, -26 deg, is beyond its 25 deg
+    limit. Zero at wings level."""
     from companion.flight.steady_turn import SteadyTurn
     from sim_bridge.fdm import AerosondeFDM, AirState
     from sim_bridge.linearize import controls_from_inputs
@@ -527,14 +527,14 @@ def test_steady_turn_offsets_are_a_steady_turn_of_jsbsim():
     model = LinearModel.load(DEFAULT_MODEL)
     t, turn, fdm = model.trim, SteadyTurn(model), AerosondeFDM()
     assert turn.offsets(0.0, 23.0) == [0.0] * 5
-    V, g, theta0 = t["airspeed"], 9.80665, t["theta"]
+    V, g, theta = t["airspeed"], 9.80665, t["theta"]
 
-    def residual(phi: float, offsets: list[float]) -> np.ndarray:
-        dw, _, dtheta, d_e, d_t = offsets
+    def accelerations_and_climb(phi: float, offsets: list[float]) -> tuple[np.ndarray, float]:
+        dw, _, _, d_e, d_t = offsets
         rate = g * math.tan(phi) / V
-        omega = rate * np.array([-math.sin(theta0), math.sin(phi) * math.cos(theta0),
-                                 math.cos(phi) * math.cos(theta0)])
-        u, v, w, theta = t["u"], t["v"], t["w"] + dw, theta0 + dtheta
+        omega = rate * np.array([-math.sin(theta), math.sin(phi) * math.cos(theta),
+                                 math.cos(phi) * math.cos(theta)])
+        u, v, w = t["u"], t["v"], t["w"] + dw
         state = AirState(lat_rad=0.0, lon_rad=0.0, alt_m=1000.0,
                          euler=np.array([phi, theta, 0.0]), vel_air_body=np.array([u, v, w]),
                          omega_body=omega)
@@ -543,12 +543,15 @@ def test_steady_turn_offsets_are_a_steady_turn_of_jsbsim():
         a = evaluate(fdm, state, controls, (0.0, 0.0, 0.0))
         h_dot = (u * math.sin(theta) - v * math.sin(phi) * math.cos(theta)
                  - w * math.cos(phi) * math.cos(theta))
-        return np.abs([a[0], a[2], a[4], h_dot])
+        return np.abs(a[[0, 2, 4]]), h_dot
 
     for bank in (25 * DEG, 32 * DEG, -25 * DEG, -32 * DEG):
-        trimmed, level = residual(bank, turn.offsets(bank, V)), residual(bank, [0.0] * 5)
-        assert np.all(trimmed < [0.1, 0.1, 0.06, 0.15]), (bank, trimmed)
-        assert np.all(trimmed <= 0.33 * level), (bank, trimmed, level)
+        offsets = turn.offsets(bank, V)
+        trimmed, climb = accelerations_and_climb(bank, offsets)
+        level, _ = accelerations_and_climb(bank, [0.0] * 5)
+        assert np.all(trimmed < 0.06), (bank, trimmed)
+        assert np.all(trimmed <= 0.2 * level), (bank, trimmed, level)
+        assert climb == pytest.approx(offsets[2], abs=0.02), (bank, climb, offsets)
 
 
 def test_turn_trim_holds_the_altitude_through_bank_steps(autopilot):

@@ -131,8 +131,8 @@ class AutopilotConfig:
     #: airspeed band (m/s) around the setpoint beyond which the altitude reference yields to
     #: the airspeed's excess or lack of energy (:meth:`Autopilot._energy_exchange`)
     energy_band: tuple = (3.0, 9.0)
-    #: the longitudinal law given deviations from the steady coordinated turn at the present
-    #: bank, not from wings-level trim (``companion.flight.steady_turn``)
+    #: the longitudinal law given deviations from the steady coordinated turn at the bank
+    #: reference, not from wings-level trim (``companion.flight.steady_turn``)
     turn_trim: bool = True
     coverage_samples: int = 300
     seed: int = 0
@@ -706,10 +706,11 @@ class Autopilot:
         docstring), as float lists; ``x`` the model state (absolute, in ``STATE_NAMES``
         order), ``wind`` body axes; ``air`` the air data's velocity deviations (None: ground
         velocity minus ``wind``). Third: the altitude error xi_h integrates (:meth:`_integrate`;
-        inf while the reference yields to the airspeed). Fourth: the steady turn's input trim
-        [d delta_e, d delta_t] (``companion.flight.steady_turn``), whose state offsets
-        the longitudinal w_a, q, theta are taken from (None: wings-level trim,
-        ``turn_trim`` off). No side effects."""
+        inf while the reference yields to the airspeed). Fourth: the input trim [d delta_e,
+        d delta_t] of the steady turn at the bank reference (``companion.flight.steady_turn``),
+        whose w_a and q the longitudinal states are deviations from and whose climb rate
+        the wings-level e_h row misses is in s (None: wings-level trim, ``turn_trim`` off).
+        No side effects."""
         u, w, q, theta, h, v, p, r, phi, _ = x
         t_u, t_w, t_q, t_theta, t_v, t_p, t_r, t_phi, t_airspeed = self._trim_lists
         if air is None:
@@ -730,14 +731,14 @@ class Autopilot:
         # altitude is given up on purpose then; integrating it would fight the exchange)
         e_h_integrated = e_h if yielded == 0.0 else math.inf
         e_h = _clamp(e_h + yielded, self._e_h_max)
-        s = _clamp(self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0), self._s_max)
-        xi = self._xi
-        dq, dtheta, turn = q - t_q, theta - t_theta, None
-        if self._turn is not None:
-            o_w, o_q, o_theta, d_e, d_t = self._turn.offsets(phi, airspeed)
-            w_a, dq, dtheta, turn = w_a - o_w, dq - o_q, dtheta - o_theta, [d_e, d_t]
-        lon = [u_a, w_a, dq, dtheta, e_h, xi[0], xi[1], s, r_u]
+        s = self._wind_climb_rate(x, wind) - _finite(ref.climb_rate, 0.0)
         phi_r = self.bank_reference(x, ref, airspeed)
+        dq, turn = q - t_q, None
+        if self._turn is not None:          # deviations from the steady turn at phi_ref
+            o_w, o_q, o_s, d_e, d_t = self._turn.offsets(phi_r, airspeed)
+            w_a, dq, s, turn = w_a - o_w, dq - o_q, s + o_s, [d_e, d_t]
+        xi = self._xi
+        lon = [u_a, w_a, dq, theta - t_theta, e_h, xi[0], xi[1], _clamp(s, self._s_max), r_u]
         lat = [v_a, p - t_p, r - t_r, phi - t_phi, xi[2], phi_r]
         return lon, lat, e_h_integrated, turn
 
