@@ -518,7 +518,7 @@ def test_steady_turn_offsets_are_a_steady_turn_of_jsbsim():
     lacks), and climbs at the offsets' ds within 0.02 m/s (ds, what the wings-level altitude
     row misses, goes to the law's vertical-rate disturbance s). Either way round: the offsets
     are not even in the bank (the yaw rate's pitching moment, A_q,r = 0.95 1/s, changes sign
-    with the turn); at -35 deg the elevator the turn needs, -26 deg, is beyond its 25 deg
+    with the turn); at -35 deg the elevator the turn needs, -25.5 deg, is beyond its 25 deg
     limit. Zero at wings level."""
     from companion.flight.steady_turn import SteadyTurn
     from sim_bridge.fdm import AerosondeFDM, AirState

@@ -111,7 +111,10 @@ def test_a_weight_multiplier_solves_its_axis_online_with_the_new_weights_and_bac
     mpc = longitudinal_mpc(ap.model, scaled_weights(ap.config, {"MPC_Q_ALT": 4.0}))
     theta = cmd.lon.theta
     du = np.clip(mpc.first_input(OnlineMPC(mpc).solve(theta), theta), ap.lon.u_lo, ap.lon.u_hi)
-    assert np.allclose(cmd.lon.u, ap.lon.u_trim + du, atol=1e-9)
+    # plus the steady turn's input trim at the bank reference (docs/autopilot.md, "Turns")
+    turn = ap._turn.offsets(ref.bank, ap.model.trim["airspeed"])[3:]
+    assert np.allclose(cmd.lon.u, ap.lon.u_trim + np.clip(du + turn, ap.lon.u_lo, ap.lon.u_hi),
+                       atol=1e-9)
     # ... which is not what the built weights give at the same parameter
     z0 = ap.lon.law.twin.solve(theta)
     du0 = np.clip(ap.lon.mpc.first_input(z0, theta), ap.lon.u_lo, ap.lon.u_hi)
