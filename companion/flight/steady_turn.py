@@ -66,8 +66,9 @@ class SteadyTurn:
         # ds per term: the h row's rate columns, its missing -w cos(phi) cos(theta), the dw
         h_terms = np.array([A[h, states.index(n)] for n in _RATES]
                            + [float(t["w"]) * cos_theta0]) + A[h, w] * K[0]
-        #: [dw, ds, d delta_e, d delta_t] = K [q_t, r_t, p_t, 1 - cos(phi)]
-        self._K = [[float(v) for v in row] for row in (K[0], h_terms, K[1], K[2])]
+        #: [dw, ds, d delta_e, d delta_t] = K [q_t, r_t, p_t, 1 - cos(phi)], K by rows, flat
+        #: (plain floats: the control step's arithmetic)
+        self._K = tuple(float(v) for row in (K[0], h_terms, K[1], K[2]) for v in row)
         self._cos_theta0, self._sin_theta0 = cos_theta0, math.sin(float(t["theta"]))
         self.bank_limit = float(bank_limit)
 
@@ -79,8 +80,10 @@ class SteadyTurn:
         phi = max(-self.bank_limit, min(self.bank_limit, phi))
         c, s = math.cos(phi), math.sin(phi)
         rate = GRAVITY * s / (c * max(airspeed, 10.0))          # psi', rad/s
-        z0, z1, z2, z3 = (rate * s * self._cos_theta0, rate * c * self._cos_theta0,
-                          -rate * self._sin_theta0, 1.0 - c)
-        dw, ds, d_e, d_t = (k0 * z0 + k1 * z1 + k2 * z2 + k3 * z3 for k0, k1, k2, k3 in self._K)
-        # the h row's -w cos(phi) cos(theta) at w_0 + dw, not only at w_0
-        return [dw, z0, ds + dw * self._cos_theta0 * z3, d_e, d_t]
+        ct = self._cos_theta0
+        z0, z1, z2, z3 = rate * s * ct, rate * c * ct, -rate * self._sin_theta0, 1.0 - c
+        w0, w1, w2, w3, s0, s1, s2, s3, e0, e1, e2, e3, t0, t1, t2, t3 = self._K
+        dw = w0 * z0 + w1 * z1 + w2 * z2 + w3 * z3
+        # ds: with the h row's -w cos(phi) cos(theta) at w_0 + dw, not only at w_0
+        return [dw, z0, s0 * z0 + s1 * z1 + s2 * z2 + s3 * z3 + dw * ct * z3,
+                e0 * z0 + e1 * z1 + e2 * z2 + e3 * z3, t0 * z0 + t1 * z1 + t2 * z2 + t3 * z3]
