@@ -23,6 +23,11 @@ model is the bare airframe, the MPCs stabilise the spiral mode themselves (DARE 
 - Lateral MPC, state [v_a, p, r, phi, xi_phi], inputs [delta_a, delta_r], parameter phi_ref.
   Soft limits: bank (the bank-limit parameter) and sideslip; hard: aileron, rudder.
 
+In a turn the longitudinal MPC is given deviations from the steady coordinated turn at the bank
+reference (its w_a and q, its inputs, the climb rate its e_h row misses in s:
+``companion.flight.steady_turn``), since its wings-level model reads the turn's pitch rate as the
+nose rising and lacks the lift the bank takes (docs/autopilot.md, "Turns").
+
 In turbulence the wind estimate (of the mean wind) cannot give the air-relative velocities: when
 the pitot airspeed and the accelerometers are passed, they do (``companion.flight.air_data``).
 The setpoint deviations e_h and s are clamped into the explicit box, and beyond an airspeed
