@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -31,6 +32,41 @@ def fly(tmp: Path, name: str, *options: str, mission: Path | None = DEFAULT_MISS
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=FLY_TIMEOUT_S, cwd=ROOT)
     data = json.loads(summary.read_text()) if summary.exists() else None
     return FlyRun(p.returncode, data, p.stdout, p.stderr, log)
+
+
+def air_state_errors(log: Path, skip_s: float = 5.0):
+    """Per control step after ``skip_s``, as numpy arrays: the MPCs' u_a, w_a (/mpc/output
+    mpc_lon x[0:2]) and v_a (mpc_lat x[0]) minus the truth's, m/s, (n, 3); the true bank, rad,
+    (n,). The truth: /truth/state's body velocity minus /truth/wind's, deviations from the
+    model's wings-level trim (in a turn the law's w_a is a deviation from the turn's: the turn
+    trim's offset counts as error here)."""
+    import numpy as np
+
+    from companion.flight.autopilot import DEFAULT_MODEL
+    from companion.logread import open_log
+    from contract.linear_model import LinearModel
+    from sim_bridge.sensors import quat_to_dcm
+
+    trim = LinearModel.load(DEFAULT_MODEL).trim
+    reader = open_log(log)
+    truth = list(reader.json_messages("/truth/state"))
+    wind = list(reader.json_messages("/truth/wind"))
+    t_truth, t_wind = np.array([t for t, _ in truth]), np.array([t for t, _ in wind])
+    errors, bank, lon = [], [], None
+    for t, rec in reader.json_messages("/mpc/output"):
+        if rec["controller"] == "mpc_lon":
+            lon = rec
+            continue
+        if rec["controller"] != "mpc_lat" or lon is None or t < skip_s * 1e9:
+            continue
+        st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
+        w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
+        dcm = quat_to_dcm(st["q"])
+        u, v, wb = dcm.T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
+        errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
+                       rec["x"][0] - (v - trim["v"])))
+        bank.append(math.atan2(dcm[2, 1], dcm[2, 2]))
+    return np.array(errors), np.array(bank)
 
 
 def actuator_frames(log: Path) -> list[bytes]:

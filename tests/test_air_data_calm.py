@@ -20,42 +20,11 @@ steady pitch rate as the nose rising and lacks the lift the bank takes. The turn
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sim_bridge.sensors import quat_to_dcm
-from tests.fly_helpers import fly
-
-
-def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
-    """Per control step after ``skip_s``: (the MPCs' u_a, w_a (/mpc/output mpc_lon x[0:2]) and
-    v_a (mpc_lat x[0]) minus the truth's, m/s, as (n, 3); the true bank, rad, (n,)). The truth:
-    /truth/state's body velocity minus /truth/wind's, deviations from the model's trim."""
-    from companion.flight.autopilot import DEFAULT_MODEL
-    from companion.logread import open_log
-    from contract.linear_model import LinearModel
-    trim = LinearModel.load(DEFAULT_MODEL).trim
-    reader = open_log(log)
-    truth = list(reader.json_messages("/truth/state"))
-    wind = list(reader.json_messages("/truth/wind"))
-    t_truth, t_wind = np.array([t for t, _ in truth]), np.array([t for t, _ in wind])
-    errors, bank, lon = [], [], None
-    for t, rec in reader.json_messages("/mpc/output"):
-        if rec["controller"] == "mpc_lon":
-            lon = rec
-            continue
-        if rec["controller"] != "mpc_lat" or lon is None or t < skip_s * 1e9:
-            continue
-        st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
-        w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
-        dcm = quat_to_dcm(st["q"])
-        u, v, wb = dcm.T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
-        errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
-                       rec["x"][0] - (v - trim["v"])))
-        bank.append(math.atan2(dcm[2, 1], dcm[2, 2]))
-    return np.array(errors), np.array(bank)
+from tests.fly_helpers import air_state_errors, fly
 
 
 @pytest.fixture(scope="module")

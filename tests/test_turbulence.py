@@ -25,8 +25,7 @@ import numpy as np
 import pytest
 
 from companion.flight.autopilot import LAT_INPUTS, LON_INPUTS, Autopilot, Setpoint
-from sim_bridge.sensors import quat_to_dcm
-from tests.fly_helpers import ROOT, fly
+from tests.fly_helpers import ROOT, air_state_errors, fly
 
 WINDY = ROOT / "missions" / "windy.toml"
 
@@ -50,33 +49,10 @@ def _check_windy(run, fallback_share: float, xt_rms: float, xt_max: float, alt_r
     return s
 
 
-def air_state_errors(log: Path, skip_s: float = 5.0) -> tuple[float, float, float]:
-    """RMS (m/s) of the MPCs' air-relative u_a, w_a (/mpc/output mpc_lon x[0:2]) and v_a
-    (mpc_lat x[0]) minus the truth's (body-axis velocity over the air: /truth/state minus
-    /truth/wind, deviations from the model's trim), after ``skip_s`` seconds."""
-    from companion.logread import open_log
-    from contract.linear_model import LinearModel
-    from companion.flight.autopilot import DEFAULT_MODEL
-    trim = LinearModel.load(DEFAULT_MODEL).trim
-    reader = open_log(log)
-    truth = list(reader.json_messages("/truth/state"))
-    wind = list(reader.json_messages("/truth/wind"))
-    t_truth = np.array([t for t, _ in truth])
-    t_wind = np.array([t for t, _ in wind])
-    errors = []
-    lon = None
-    for t, rec in reader.json_messages("/mpc/output"):
-        if rec["controller"] == "mpc_lon":
-            lon = rec
-            continue
-        if rec["controller"] != "mpc_lat" or lon is None or t < skip_s * 1e9:
-            continue
-        st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
-        w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
-        u, v, wb = quat_to_dcm(st["q"]).T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
-        errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
-                       rec["x"][0] - (v - trim["v"])))
-    e = np.array(errors)
+def air_state_rms(log: Path, skip_s: float = 5.0) -> tuple[float, float, float]:
+    """RMS (m/s) of the MPCs' air-relative u_a, w_a and v_a minus the truth's
+    (:func:`tests.fly_helpers.air_state_errors`) after ``skip_s`` seconds."""
+    e, _ = air_state_errors(log, skip_s)
     assert len(e) > 1000
     return tuple(float(np.sqrt(np.mean(e[:, k] ** 2))) for k in range(3))
 
@@ -93,7 +69,7 @@ def test_windy_scenario_is_flown_by_the_explicit_law(windy):
     run = windy
     s = _check_windy(run, fallback_share=0.03, xt_rms=3.5, xt_max=20.0, alt_rms=25.0)
     assert s["constraint_violations"]["pitch"] < 50
-    u_err, w_err, v_err = air_state_errors(run.log)
+    u_err, w_err, v_err = air_state_rms(run.log)
     print(f"air-relative state error RMS: u_a {u_err:.2f}, w_a {w_err:.2f}, v_a {v_err:.2f} m/s")
     assert u_err < 0.7 and w_err < 0.5 and v_err < 1.0
 
