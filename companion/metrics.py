@@ -174,26 +174,19 @@ def _tracking(setpoints: list, missions: list, truth: list) -> dict[str, Any]:
 def wind_errors(reader, setpoints: list, skip_s: float = 20.0,
                 truth_topic: str = TRUTH_WIND) -> list[float]:
     """Horizontal |estimate - latest truth| (m/s) of every ``/estimator/wind`` sample later than
-    ``skip_s`` after the first setpoint; the truth from ``truth_topic`` (default the total
-    wind; [] when the log lacks the topic)."""
+    ``skip_s`` after the first setpoint, the truth from ``truth_topic`` (default the total
+    wind; [] when the log lacks it); estimates before the first truth or without a value
+    (None: the estimator waiting) are left out."""
     est = _read(reader, "/estimator/wind")
     truth = _read(reader, truth_topic)
     if not (est and truth and setpoints):
         return []
-    return horizontal_errors(est, truth, setpoints[0][0] + int(skip_s * 1e9))
-
-
-def horizontal_errors(est: list[tuple[int, Any]], truth: list[tuple[int, Any]],
-                      t0_ns: int) -> list[float]:
-    """sqrt((w_n - t_n)^2 + (w_e - t_e)^2), m/s, of every estimate ``(time ns, {"wind_ned_mps":
-    [n, e, d]})`` at or after ``t0_ns`` against the latest truth sample (same form, times
-    ascending) at or before it; estimates before the first truth or without a value (None: the
-    estimator waiting) are left out."""
+    t0 = setpoints[0][0] + int(skip_s * 1e9)
     times = [t for t, _ in truth]
     errs = []
     for t, w in est:
         i = _latest(times, t)
-        if t < t0_ns or i < 0 or w["wind_ned_mps"][0] is None:
+        if t < t0 or i < 0 or w["wind_ned_mps"][0] is None:
             continue
         tw = truth[i][1]["wind_ned_mps"]
         errs.append(math.hypot(w["wind_ned_mps"][0] - tw[0], w["wind_ned_mps"][1] - tw[1]))

@@ -38,16 +38,19 @@ def air_state_errors(log: Path, skip_s: float = 5.0):
     """Per control step after ``skip_s``, as numpy arrays: the MPCs' u_a, w_a (/mpc/output
     mpc_lon x[0:2]) and v_a (mpc_lat x[0]) minus the truth's, m/s, (n, 3); the true bank, rad,
     (n,). The truth: /truth/state's body velocity minus /truth/wind's, deviations from the
-    model's wings-level trim (in a turn the law's w_a is a deviation from the turn's: the turn
-    trim's offset counts as error here)."""
+    model's wings-level trim. In a turn the law's w_a is a deviation from the steady turn's at
+    its bank reference (lateral x[5]): that offset (``SteadyTurn.offsets``, at the true
+    airspeed) is added back, so the errors are the air data's own."""
     import numpy as np
 
     from companion.flight.autopilot import DEFAULT_MODEL
     from companion.logread import open_log
+    from companion.flight.steady_turn import SteadyTurn
     from contract.linear_model import LinearModel
     from sim_bridge.sensors import quat_to_dcm
 
-    trim = LinearModel.load(DEFAULT_MODEL).trim
+    model = LinearModel.load(DEFAULT_MODEL)
+    trim, turn = model.trim, SteadyTurn(model)
     reader = open_log(log)
     truth = list(reader.json_messages("/truth/state"))
     wind = list(reader.json_messages("/truth/wind"))
@@ -63,7 +66,8 @@ def air_state_errors(log: Path, skip_s: float = 5.0):
         w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
         dcm = quat_to_dcm(st["q"])
         u, v, wb = dcm.T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
-        errors.append((lon["x"][0] - (u - trim["u"]), lon["x"][1] - (wb - trim["w"]),
+        w_a = lon["x"][1] + turn.offsets(rec["x"][5], math.sqrt(u * u + v * v + wb * wb))[0]
+        errors.append((lon["x"][0] - (u - trim["u"]), w_a - (wb - trim["w"]),
                        rec["x"][0] - (v - trim["v"])))
         bank.append(math.atan2(dcm[2, 1], dcm[2, 2]))
     return np.array(errors), np.array(bank)

@@ -24,12 +24,12 @@ import math
 import numpy as np
 import pytest
 
-from tests.fly_helpers import air_state_errors, fly
+from tests.fly_helpers import air_state_errors
 
 
 @pytest.fixture(scope="module")
-def calm(tmp_path_factory):
-    return fly(tmp_path_factory.mktemp("calm-air-data"), "calm", "--seed", "1")
+def calm(calm_flight):
+    return calm_flight        # tests/conftest.py: the session's calm flight, seed 1
 
 
 def test_calm_altitude_rms_is_back_with_the_air_data(calm):
@@ -46,8 +46,9 @@ def test_calm_altitude_rms_is_back_with_the_air_data(calm):
 
 
 def test_air_data_have_no_bias_against_the_truth_in_calm_air(calm):
-    """In calm air, on the wings-level steps (bank under 2 deg: the longitudinal states are
-    then the air data's, the turn trim's offsets under 0.01 m/s), the air data's mean error is
+    """In calm air, on the wings-level steps (true bank under 2 deg: the air data away from
+    the turns; :func:`tests.fly_helpers.air_state_errors` adds the turn trim's offset back
+    anyway), the air data's mean error is
     under 0.05 m/s in u_a and w_a (measured -0.01, -0.02: the accelerometer's turn-on bias,
     at most 0.05 m/s^2, is 0.017 m/s of w_a through F_z,w = -2.96 1/s) and under 0.15 m/s in
     v_a (-0.05); w_a's RMS error under 0.2 m/s (0.11; the wind-estimate path's: 0.28), u_a's

@@ -565,11 +565,16 @@ def test_turn_trim_holds_the_altitude_through_bank_steps(autopilot):
     def ref(t):
         bank = 30 * DEG if 5 <= t < 25 else (-30 * DEG if 35 <= t < 55 else 0.0)
         return Setpoint(airspeed=23.0, altitude=1000.0, bank=bank)
+    clipped0 = autopilot.counters["clipped"]
     with_trim, without = (np.abs(fly(ap, (0.0, 0.0, 0.0), end=65.0, ref=ref)["h"] - 1000.0).max()
                           for ap in (autopilot, off))
     print(f"\nbank steps +-30 deg: altitude error max {with_trim:.2f} m with the turn trim, "
           f"{without:.2f} m without")
     assert with_trim < 0.6 and without > 1.2
+    # the input limits stay those about wings-level trim: at 30 deg the law's input plus the
+    # turn's elevator offset is still inside them (from about 35 deg the clip decides,
+    # docs/autopilot.md "Turns")
+    assert autopilot.counters["clipped"] == clipped0
     autopilot.reset()
 
 

@@ -35,8 +35,10 @@ def _check_flight(run, wind: str) -> None:
     assert s["mpc_infeasible"] == 0
     assert s["constraint_violations"]["actuators"] == 0
     assert s["controllers"] == ["mpc_lat", "mpc_lon"]
-    # start-up (a first controller build included) is a part of the wall time, before the flight
-    assert 0.0 < s["startup_seconds"] < s["wall_seconds"] - s["sim_seconds"] / 1000.0
+    # start-up (a first controller build included: about 10 s) is the part of the wall time
+    # before the flight, which no flight here flies faster than 200x real time
+    assert 0.0 < s["startup_seconds"] < 60.0
+    assert s["startup_seconds"] < s["wall_seconds"] - s["sim_seconds"] / 200.0
     print(f"\nwind {wind}: cross-track RMS {s['cross_track_rms_m']:.2f} m (straight "
           f"{s['cross_track_straight_rms_m']:.2f}), max {s['cross_track_max_m']:.2f} m, altitude "
           f"RMS {s['altitude_rms_m']:.2f} m, airspeed RMS {s['airspeed_rms_mps']:.2f} m/s, "
@@ -55,8 +57,8 @@ def _check_flight(run, wind: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def calm(tmp_path_factory):
-    return fly(tmp_path_factory.mktemp("calm"), "calm", "--seed", "1")
+def calm(calm_flight):
+    return calm_flight
 
 
 def test_default_mission_completes_in_calm_air(calm):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from sim_bridge.bridge import Bridge, start_vehicle
 from sim_bridge.fdm import FT
