@@ -40,7 +40,8 @@ class MpcController:
                 "build_seconds": {k: s for k, s in info.seconds.items() if k not in info.reused},
                 "reused": {k: {"from": src, "solve_seconds": info.seconds[k]}
                            for k, src in info.reused.items()},
-                "built_now": info.built, "config": self.autopilot.config.digest()}
+                "built_now": info.built, "config": self.autopilot.config.digest(),
+                "runtime": self.autopilot.config.runtime()}
 
     def retune(self, multipliers: dict[str, float]) -> dict[str, str]:
         """The GCS's ``MPC_*`` weight multipliers (``Autopilot.retune``)."""

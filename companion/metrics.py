@@ -199,6 +199,7 @@ def _mpc_counts(reader) -> dict[str, int]:
     return {"mpc_steps": len(mpc),
             "mpc_fallbacks": sum(1 for r in mpc if r.get("source") in FALLBACK_SOURCES),
             "mpc_infeasible": sum(1 for _, r in recs if r.get("infeasible")),
+            "mpc_clipped": sum(1 for r in mpc if r.get("clipped")),
             "controller_steps": len(recs),
             "controllers": sorted({r.get("controller", "") for _, r in recs})}
 
@@ -257,8 +258,8 @@ def summary_table(s: dict[str, Any]) -> str:
             return " ".join(f"{k}={x}" for k, x in v.items())
         return str(v)
     rows = [(k, s.get(k)) for k in SUMMARY_KEYS]
-    extra = ("cross_track_straight_rms_m", "altitude_max_m", "startup_seconds", "controllers",
-             "end_reason")
+    extra = ("cross_track_straight_rms_m", "altitude_max_m", "mpc_clipped", "startup_seconds",
+             "controllers", "end_reason")
     rows += [(k, s[k]) for k in extra if k in s]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)

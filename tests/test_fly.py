@@ -9,6 +9,7 @@ wind estimate's horizontal RMS error after 20 s <= 0.3 m/s.
 """
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import time
@@ -44,7 +45,7 @@ def _check_flight(run, wind: str) -> None:
           f"RMS {s['altitude_rms_m']:.2f} m, airspeed RMS {s['airspeed_rms_mps']:.2f} m/s, "
           f"{s['sim_seconds']:.0f} s simulated, {s['realtime_factor']:.1f}x real time, "
           f"violations {s['constraint_violations']}, MPC steps {s['mpc_steps']}, fallbacks "
-          f"{s['mpc_fallbacks']}, wind RMS error {s['wind_rms_error_mps']}")
+          f"{s['mpc_fallbacks']}, clipped {s['mpc_clipped']}, wind RMS error {s['wind_rms_error_mps']}")
     assert s["cross_track_rms_m"] < XT_RMS_M
     assert s["cross_track_straight_rms_m"] < XT_STRAIGHT_RMS_M
     assert s["cross_track_max_m"] < XT_MAX_M
@@ -105,6 +106,9 @@ def test_log_holds_every_inbound_message_internals_and_metadata(calm):
         "the extra HIL_SENSORs are re-sends (frame 0 while the upload runs, lockstep timeouts)"
     assert metadata["run"]["seed"] == "1" and metadata["run"]["wind"] == "0@270"
     assert "versions" in metadata and "controllers" in metadata
+    # the run-time settings the build key leaves out are on record (the defaults here)
+    runtime = json.loads(metadata["controllers"]["runtime"])
+    assert runtime["turn_trim"] is True and runtime["air_data"] is True
     assert attachments == [DEFAULT_MISSION.name]
 
 

@@ -154,3 +154,28 @@ def test_a_log_without_the_mean_wind_has_no_mean_wind_error():
     assert s["wind_rms_error_mps"] == pytest.approx(want, rel=1e-12)
     assert s["wind_rms_error_mean_mps"] is None
     assert metrics.empty_summary(7, None)["wind_rms_error_mean_mps"] is None
+
+
+def test_mpc_counts_count_each_axis_record_by_its_flags():
+    """``mpc_steps`` / ``mpc_fallbacks`` / ``mpc_clipped`` count the axis records of the MPC
+    (explicit or online), ``mpc_infeasible`` every record flagged infeasible; a record without
+    ``clipped`` (a log from before it) counts as not clipped."""
+    rng = np.random.default_rng(3)
+    recs, want = [], {"steps": 0, "fallbacks": 0, "clipped": 0, "infeasible": 0}
+    for k in range(400):
+        source = rng.choice(["explicit", "online", "pid"], p=[0.8, 0.15, 0.05])
+        clipped, infeasible = bool(rng.random() < 0.1), bool(rng.random() < 0.05)
+        rec = {"controller": "mpc_lon" if k % 2 else "mpc_lat", "source": str(source),
+               "infeasible": infeasible}
+        if k % 7:
+            rec["clipped"] = clipped
+        recs.append((k, rec))
+        mpc = source != "pid"
+        want["steps"] += mpc
+        want["fallbacks"] += source == "online"
+        want["clipped"] += mpc and clipped and bool(k % 7)
+        want["infeasible"] += infeasible
+    got = metrics._mpc_counts(_Reader({"/mpc/output": recs}))
+    assert (got["mpc_steps"], got["mpc_fallbacks"], got["mpc_clipped"], got["mpc_infeasible"]) \
+        == (want["steps"], want["fallbacks"], want["clipped"], want["infeasible"])
+    assert want["clipped"] > 10 and want["fallbacks"] > 10

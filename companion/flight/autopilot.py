@@ -91,6 +91,11 @@ CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 #: configuration fields used at run time only: changing them never rebuilds the controllers
 RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band",
                   "turn_trim")
+#: a clip to the input limits larger than this (rad, throttle) is reported (``clipped``, the
+#: counters, ``/mpc/output``): the safety net acted. Smaller ones are the explicit law's
+#: rounding at a bound (in a calm default flight the law overshot idle throttle by up to 1e-4,
+#: median 6e-6, on 3 % of the steps); the clip applies to both alike.
+CLIP_REPORT_TOL = 1e-3
 _PSI = STATE_NAMES.index("psi")
 #: the setpoint deviations are clamped to this fraction of their explicit box (inside it, off
 #: its facets)
@@ -141,6 +146,13 @@ class AutopilotConfig:
     turn_trim: bool = True
     coverage_samples: int = 300
     seed: int = 0
+
+    def runtime(self) -> dict[str, Any]:
+        """The run-time-only fields (``RUNTIME_FIELDS``, outside :meth:`digest`) by name, for
+        the log's ``controllers`` metadata (tuples as lists)."""
+        values = asdict(self)
+        return {k: list(values[k]) if isinstance(values[k], tuple) else values[k]
+                for k in RUNTIME_FIELDS}
 
     def digest(self) -> str:
         """Hash of the build inputs (the run-time-only fields ``RUNTIME_FIELDS`` left out)."""
@@ -408,7 +420,7 @@ class Axis:
         u, last, clipped = [], [], False
         for v, lo, hi, trim in zip(du, self._u_lo, self._u_hi, self._u_trim):
             c = lo if v < lo else hi if v > hi else v
-            if abs(c - v) > 1e-9:
+            if abs(c - v) > CLIP_REPORT_TOL:
                 clipped = True
             last.append(c)
             u.append(trim + c)
@@ -805,10 +817,11 @@ class Autopilot:
 
 def _record(name: str, theta: list[float], u: list[float], region: int, infeasible: bool,
             slack: float, clipped: bool, solve_time_s: float) -> dict:
-    """One axis's ``/mpc/output`` diagnostics record (``clipped`` is not part of it)."""
+    """One axis's ``/mpc/output`` diagnostics record (``clipped``: the safety clip to the input
+    limits changed the law's input)."""
     return {"controller": name, "x": theta, "u": u, "region": region,
             "source": "online" if region < 0 else "explicit", "infeasible": infeasible,
-            "slack": slack, "solve_time_s": solve_time_s}
+            "slack": slack, "clipped": clipped, "solve_time_s": solve_time_s}
 
 
 def _all_finite(values: list[float]) -> bool:
