@@ -92,9 +92,10 @@ CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band",
                   "turn_trim")
 #: a clip to the input limits larger than this (rad, throttle) is reported (``clipped``, the
-#: counters, ``/mpc/output``): the safety net acted. Smaller ones are the explicit law's
-#: rounding at a bound (in a calm default flight the law overshot idle throttle by up to 1e-4,
-#: median 6e-6, on 3 % of the steps); the clip applies to both alike.
+#: counters, ``/mpc/output``): the safety net acted. Smaller ones are the turn trim's offset
+#: (outside the law) added to a law input at its limit: in a calm default flight, idle
+#: throttle pushed below 0 by up to 1e-4 (median 6e-6) on 3 % of the steps, the law's own z
+#: there equal to the exact QP's to 1e-10. The clip applies to both alike.
 CLIP_REPORT_TOL = 1e-3
 _PSI = STATE_NAMES.index("psi")
 #: the setpoint deviations are clamped to this fraction of their explicit box (inside it, off
