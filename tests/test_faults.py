@@ -15,7 +15,7 @@ import pytest
 
 from companion.link.endpoint import UdpEndpoint
 from companion.link.wire import make_mav, pack
-from mpflight.faults import FaultChannel, FaultConfig, FaultProxy, flip_bits, make_channels
+from mpflight.faults import FaultConfig, FaultProxy, flip_bits, make_channels
 
 SEED = 20261212
 N = 3000

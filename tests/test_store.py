@@ -16,7 +16,7 @@ import pytest
 
 from companion.flight.mission_files import load_mission
 from companion.flight.planner import AIRSPEED, SpeedSetting, flight_sequence
-from companion.mission import DO_JUMP, Mission, MissionItem
+from companion.mission import Mission
 from companion.store import (FILE_NAME, StateStore, StoreError, VehicleState, load, save,
                              to_json)
 from tests.inprocess_loop import DEFAULT_MISSION, bridge_for, run_frames, started_core
