@@ -85,7 +85,7 @@ def empty_summary(total: int, log: str | None) -> dict[str, Any]:
             "cross_track_rms_m": None, "cross_track_max_m": None, "altitude_rms_m": None,
             "airspeed_rms_mps": None, "wind_rms_error_mps": None,
             "wind_rms_error_mean_mps": None, "mpc_steps": 0,
-            "mpc_fallbacks": 0, "mpc_infeasible": 0,
+            "mpc_fallbacks": 0, "mpc_infeasible": 0, "mpc_clipped": 0,
             "constraint_violations": {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0,
                                       "actuators": 0}, "log": log}
 

@@ -61,8 +61,9 @@ def simulate(system: LinearSystem, steps: int, rng: np.random.Generator, x0=None
 def batch_estimate(system: LinearSystem, x0, P0, ys, us, missing=()) -> np.ndarray:
     """Full-information estimate of eq. 3.6 by a dense least-squares solve (independent of the
     filters): stack x0 and w(0..T-1), minimise the weighted residuals, project to x(T).
-    ``us[k]`` is u(k-1) (``us[0]`` unused); the samples k in ``missing`` have no measurement
-    term (a missing y(k) adds nothing to the cost). The feedthrough D u(k-1) is subtracted."""
+    ``us[k]`` is u(k-1) (``us[0]`` only the feedthrough's input of y(0)); the samples k in
+    ``missing`` have no measurement term (a missing y(k) adds nothing to the cost). The
+    feedthrough D u(k-1) is subtracted."""
     n, q, T = system.n, system.q, len(ys) - 1
     nz = n + T * q
     Sx = np.zeros(((T + 1) * n, nz))

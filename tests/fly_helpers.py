@@ -62,8 +62,10 @@ def air_state_errors(log: Path, skip_s: float = 5.0):
             continue
         if rec["controller"] != "mpc_lat" or lon is None or t < skip_s * 1e9:
             continue
-        st = truth[np.searchsorted(t_truth, t, "right") - 1][1]
-        w = wind[np.searchsorted(t_wind, t, "right") - 1][1]["wind_ned_mps"]
+        i, j = np.searchsorted(t_truth, t, "right") - 1, np.searchsorted(t_wind, t, "right") - 1
+        if i < 0 or j < 0:
+            continue                  # before the first truth: nothing to compare with
+        st, w = truth[i][1], wind[j][1]["wind_ned_mps"]
         dcm = quat_to_dcm(st["q"])
         u, v, wb = dcm.T @ (np.asarray(st["v_ned_mps"]) - np.asarray(w))
         w_a = lon["x"][1] + turn.offsets(rec["x"][5], math.sqrt(u * u + v * v + wb * wb))[0]
@@ -87,15 +89,17 @@ def actuator_frames(log: Path) -> list[bytes]:
 
 
 def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
-                  kill_after_ms: int) -> tuple[Path, int]:
+                  kill_after_ms: int) -> tuple[Path, int, int]:
     """Fly the default mission with a real bridge/companion pair (``mpflight.harness``), SIGKILL
     the companion once the GCS has seen ``kill_after_ms`` of simulation time and the log, read
     while it is written, holds that time (the logger flushes every second of wall time; waiting
     for the flush itself, not a fixed wall time, holds on a loaded machine). Returns (its log,
-    the sim time in ms the GCS had seen). Since it waits (up to ``FLUSH_GUARD_S``) until the log
-    holds the GCS's time, a flush period longer than a second would pass here: the period itself
-    is tested in ``tests/test_logger.py``
-    (``test_flushes_after_a_second_of_wall_time_on_the_next_write``).
+    the sim time in ms the GCS had seen, the messages the log held then). Since it waits (up to
+    ``FLUSH_GUARD_S``) until the log holds the GCS's time, a flush period longer than a second
+    would pass here: the period itself is tested in ``tests/test_logger.py``
+    (``test_flushes_after_a_second_of_wall_time_on_the_next_write``); what a caller can check
+    is that the killed log still reads at least what it read before the kill (the kill may cut
+    a chunk being written).
 
     ``start_mission``: upload, arm and start the mission; else the aircraft loiters at its start
     without a mission."""
@@ -115,10 +119,10 @@ def killed_flight(tmp: Path, *, wind: str, seed: int, start_mission: bool,
                          timeout=kill_after_ms / 1000.0 + 5.0, what="the flight got going")
         seen_ms = int(gcs.sim_time_s * 1000.0)
         deadline = time.monotonic() + FLUSH_GUARD_S
-        while (open_log(gcs.log).info.end_time_ns or 0) < seen_ms * 1_000_000:
+        while ((info := open_log(gcs.log).info).end_time_ns or 0) < seen_ms * 1_000_000:
             assert time.monotonic() < deadline, \
                 f"{gcs.log} did not reach {seen_ms} ms within {FLUSH_GUARD_S} s: no flush"
             gcs.client.poll(0.2)
         os.kill(gcs.pair.companion.proc.pid, signal.SIGKILL)
         gcs.pair.companion.proc.wait(10)
-    return gcs.log, seen_ms
+    return gcs.log, seen_ms, info.message_count

@@ -374,8 +374,12 @@ def test_damaged_cache_is_rebuilt(tmp_path, capsys):
     assert first.info.built and "building" in capsys.readouterr().err
     (first.info.folder / "lat.npz").write_bytes(b"PK\x03\x04 truncated")
     again = Autopilot.load(config=cfg, cache=tmp_path)
-    assert again.info.built and "cache miss" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert again.info.built and "cache miss" in err
     assert again.info.regions == first.info.regions
+    # its intact lon law is built again, not "reused" from the damaged build itself
+    assert again.info.reused == {} and "reused" not in err
+    assert not Autopilot.load(config=cfg, cache=tmp_path).info.reused
     assert not Autopilot.load(config=cfg, cache=tmp_path).info.built
 
 
@@ -572,8 +576,8 @@ def test_turn_trim_holds_the_altitude_through_bank_steps(autopilot):
           f"{without:.2f} m without")
     assert with_trim < 0.6 and without > 1.2
     # the input limits stay those about wings-level trim: at 30 deg the law's input plus the
-    # turn's elevator offset is still inside them (from about 35 deg the clip decides,
-    # docs/autopilot.md "Turns")
+    # turn's elevator offset is still inside them, up to the offsets' rounding at a limit
+    # (CLIP_REPORT_TOL; from about 35 deg the clip decides, docs/autopilot.md "Turns")
     assert autopilot.counters["clipped"] == clipped0
     autopilot.reset()
 

@@ -216,5 +216,5 @@ def test_wind_estimator_rejects_a_fix_whose_measurement_overflows(estimator):
         assert np.all(np.isfinite(est.estimate.wind_ned))
         assert np.all(np.isfinite(est.estimate.cov_ned))
         assert np.abs(est.estimate.wind_ned[:2] - (-6.0, 6.0)).max() < 0.2, est.estimate.wind_ned
-    assert clean.diagnostics.rejected == 0 and hurt.diagnostics.rejected >= 1
+    assert clean.diagnostics.rejected == 0 and hurt.diagnostics.rejected == 1   # one fix
     assert hurt.diagnostics.steps + hurt.diagnostics.rejected == clean.diagnostics.steps

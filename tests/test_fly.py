@@ -161,13 +161,15 @@ def test_bad_mission_file_is_refused_before_anything_flies(tmp_path, name, text,
 
 def test_sigkilled_companion_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     """The companion is SIGKILLed mid-flight; the log is read by the streaming reader and holds
-    everything up to the sim time the GCS saw before the kill (flushed while it ran)."""
+    everything up to the sim time the GCS saw before the kill (flushed while it ran), at least
+    the messages it held just before the kill (whatever chunk the kill cut)."""
     from companion.logread import open_log, recover
 
-    log_path, seen_ms = killed_flight(tmp_path, wind="0@270", seed=1, start_mission=False,
-                                      kill_after_ms=5_000)
+    log_path, seen_ms, before = killed_flight(tmp_path, wind="0@270", seed=1,
+                                              start_mission=False, kill_after_ms=5_000)
     reader = open_log(log_path)
     assert reader.info.damaged
+    assert reader.info.message_count >= before > 0
     assert reader.info.end_time_ns >= seen_ms * 1_000_000, \
         f"log ends at {reader.info.end_time_ns / 1e9:.2f} s, the GCS saw {seen_ms / 1e3:.2f} s"
     out = tmp_path / "k.recovered.mcap"

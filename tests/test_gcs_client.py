@@ -3,6 +3,7 @@ telemetry brings while it is not polling (a stalled test process on a loaded mac
 from __future__ import annotations
 
 import socket
+import sys
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as M
@@ -25,8 +26,13 @@ def test_the_receive_buffer_is_as_large_as_asked_or_the_kernel_allows():
     client = GcsClient()
     try:
         got = client.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-        # Linux reports twice the size set (its bookkeeping share)
-        assert got >= min(RECEIVE_BUFFER_BYTES, _kernel_cap())
+        want = min(RECEIVE_BUFFER_BYTES, _kernel_cap())
+        if sys.platform.startswith("linux"):
+            # Linux reports twice the size set (its bookkeeping share); a socket left at the
+            # default reports net.core.rmem_default, at most the cap: below twice it
+            assert got == 2 * want
+        else:
+            assert got >= want
     finally:
         client.close()
 
@@ -34,7 +40,8 @@ def test_the_receive_buffer_is_as_large_as_asked_or_the_kernel_allows():
 def test_a_burst_sent_while_the_client_is_not_polling_is_all_received():
     client = GcsClient()
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    burst = client.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // DATAGRAM_COST_BYTES
+    # sized from the buffer asked for, not the one got: beyond a default buffer's share
+    burst = min(RECEIVE_BUFFER_BYTES, _kernel_cap()) // DATAGRAM_COST_BYTES
     try:
         vehicle.bind((contract.LOOPBACK, 0))
         mav = M.MAVLink(None, srcSystem=contract.SYSTEM_ID, srcComponent=1)

@@ -110,15 +110,17 @@ def test_a_weight_multiplier_solves_its_axis_online_with_the_new_weights_and_bac
     # the longitudinal input is the online solution of the MPC whose altitude weight is x4 ...
     mpc = longitudinal_mpc(ap.model, scaled_weights(ap.config, {"MPC_Q_ALT": 4.0}))
     theta = cmd.lon.theta
-    du = np.clip(mpc.first_input(OnlineMPC(mpc).solve(theta), theta), ap.lon.u_lo, ap.lon.u_hi)
-    # plus the steady turn's input trim at the bank reference (docs/autopilot.md, "Turns")
+    du = mpc.first_input(OnlineMPC(mpc).solve(theta), theta)
+    # plus the steady turn's input trim at the bank reference (docs/autopilot.md, "Turns"),
+    # clipped once, as Axis.solve does
     turn = ap._turn.offsets(ref.bank, ap.model.trim["airspeed"])[3:]
     assert np.allclose(cmd.lon.u, ap.lon.u_trim + np.clip(du + turn, ap.lon.u_lo, ap.lon.u_hi),
                        atol=1e-9)
     # ... which is not what the built weights give at the same parameter
     z0 = ap.lon.law.twin.solve(theta)
-    du0 = np.clip(ap.lon.mpc.first_input(z0, theta), ap.lon.u_lo, ap.lon.u_hi)
-    assert np.abs(du - du0).max() > 1e-4
+    du0 = ap.lon.mpc.first_input(z0, theta)
+    assert np.abs(np.clip(du, ap.lon.u_lo, ap.lon.u_hi)
+                  - np.clip(du0, ap.lon.u_lo, ap.lon.u_hi)).max() > 1e-4
     assert ap.retune({"MPC_Q_ALT": 1.0}) == {"lon": BUILT}         # back at the build's weights
     assert not ap.step(x, ref).lon.fallback
 

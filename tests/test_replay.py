@@ -205,10 +205,10 @@ def test_log_cut_at_60_percent_is_replayed_and_reported(flights, tmp_path):
 def test_sigkilled_run_is_replayed_and_reported(tmp_path):
     from companion.logread import open_log
 
-    log_path, _ = killed_flight(tmp_path, wind="8@250", seed=4, start_mission=True,
-                                kill_after_ms=8_000)
+    log_path, _, before = killed_flight(tmp_path, wind="8@250", seed=4, start_mission=True,
+                                        kill_after_ms=8_000)
     info = open_log(log_path).info
-    assert info.damaged and info.end_time_ns >= 8e9
+    assert info.damaged and info.end_time_ns >= 8e9 and info.message_count >= before
     expected = flushed_messages(log_path)
     assert expected == info.message_count > 0
     _check_damaged(log_path, tmp_path, expected, 10**9)

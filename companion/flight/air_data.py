@@ -46,7 +46,7 @@ class AirData:
     x/y/zacc) and the state; built from a ``contract.linear_model.LinearModel``, the inputs
     passed in ``input_order``."""
 
-    def __init__(self, model, input_order=("delta_e", "delta_t", "delta_a", "delta_r")) -> None:
+    def __init__(self, model, input_order: tuple[str, ...]) -> None:
         t = model.trim
         states, inputs = list(model.states), list(model.inputs)
         self._u0, self._v0, self._w0 = float(t["u"]), float(t["v"]), float(t["w"])

@@ -92,11 +92,13 @@ CONTRACT_ORDER = ("delta_a", "delta_e", "delta_r", "delta_t")   # controls[0..3]
 RUNTIME_FIELDS = ("heading_gain", "use_wind", "integrate_within", "air_data", "energy_band",
                   "turn_trim")
 #: a clip to the input limits larger than this (rad, throttle) is reported (``clipped``, the
-#: counters, ``/mpc/output``): the safety net acted. Smaller ones are the turn trim's offset
-#: (outside the law) added to a law input at its limit: in a calm default flight, idle
-#: throttle pushed below 0 by up to 1e-4 (median 6e-6) on 3 % of the steps, the law's own z
-#: there equal to the exact QP's to 1e-10. The clip applies to both alike.
+#: counters, ``/mpc/output``) when an input offset was added outside the law: the safety net
+#: acted. Smaller ones are that offset (the turn trim's) added to a law input at its limit: in
+#: a calm default flight, idle throttle pushed below 0 by up to 1e-4 (median 6e-6) on 3 % of
+#: the steps, the law's own z there equal to the exact QP's to 1e-10. Without an offset any
+#: clip beyond rounding (``CLIP_ROUNDING``) is reported. The clip applies to all alike.
 CLIP_REPORT_TOL = 1e-3
+CLIP_ROUNDING = 1e-9
 _PSI = STATE_NAMES.index("psi")
 #: the setpoint deviations are clamped to this fraction of their explicit box (inside it, off
 #: its facets)
@@ -416,12 +418,13 @@ class Axis:
             du, slack = mpc.first_input(z, array).tolist(), zl[-1]
         else:                                      # the first move is z's head
             du, slack = zl[:len(self._u_trim)], zl[-1]
+        tol = CLIP_ROUNDING
         if offset is not None:
-            du = [v + o for v, o in zip(du, offset)]
+            du, tol = [v + o for v, o in zip(du, offset)], CLIP_REPORT_TOL
         u, last, clipped = [], [], False
         for v, lo, hi, trim in zip(du, self._u_lo, self._u_hi, self._u_trim):
             c = lo if v < lo else hi if v > hi else v
-            if abs(c - v) > CLIP_REPORT_TOL:
+            if abs(c - v) > tol:
                 clipped = True
             last.append(c)
             u.append(trim + c)
@@ -466,12 +469,15 @@ def axis_key(problem, cfg: AutopilotConfig) -> str:
     return h.hexdigest()
 
 
-def _reuse_axis(root: Path, name: str, key: str, problem):
-    """(solution, its folder) of axis ``name`` from another cached build under ``root`` whose
-    meta.json names the same :func:`axis_key` (a per-axis cache: a changed lateral
-    configuration does not solve the longitudinal law again), or None."""
+def _reuse_axis(folder: Path, name: str, key: str, problem):
+    """(solution, its folder) of axis ``name`` from another cached build beside ``folder``
+    whose meta.json names the same :func:`axis_key` (a per-axis cache: a changed lateral
+    configuration does not solve the longitudinal law again), or None. ``folder`` itself (a
+    damaged build being rebuilt) is not a source: what it holds is built again."""
     from companion.theory.mpqp import MpqpError, Solution
-    for meta in sorted(root.glob("autopilot-*/meta.json")):
+    for meta in sorted(folder.parent.glob("autopilot-*/meta.json")):
+        if meta.parent == folder:
+            continue
         try:
             if json.loads(meta.read_text()).get("axes", {}).get(name) != key:
                 continue
@@ -528,7 +534,7 @@ def _axes(model, cfg: AutopilotConfig, cache, force: bool, log):
         folder.mkdir(parents=True, exist_ok=True)
         axis_keys = {k: axis_key(problem, cfg) for k, problem in problems.items()}
         for k, problem in problems.items():
-            found = None if force else _reuse_axis(folder.parent, k, axis_keys[k], problem)
+            found = None if force else _reuse_axis(folder, k, axis_keys[k], problem)
             if found is not None:
                 sols[k], source = found
                 reused[k] = source.name
