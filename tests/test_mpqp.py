@@ -448,6 +448,44 @@ def test_lp_facets_give_the_same_partition(monkeypatch):
     assert cmp.ok and cmp.max_error < 1e-6
 
 
+def test_facet_balls_are_the_row_by_row_lps():
+    """The one block-diagonal LP of _facet_balls gives every row's facet radius of the m
+    separate LPs (to 1e-9), and its centre is a ball of that radius on the facet: on random
+    polytopes of 2-9 dimensions with redundant rows (radius < 0) among the facets."""
+    from companion.theory.mpqp import _chebyshev, _facet_balls
+    rng = np.random.default_rng(21)
+    checked = redundant = 0
+    for _ in range(12):
+        d = int(rng.integers(2, 10))
+        E = rng.normal(size=(3 * d, d))
+        E = np.vstack([E, np.eye(d), -np.eye(d)])
+        E /= np.linalg.norm(E, axis=1)[:, None]
+        f = np.concatenate([rng.uniform(0.5, 2.0, size=3 * d), np.full(2 * d, 1.0)])
+        C, R = _facet_balls(E, f, cap=10.0)
+        for u in range(len(f)):
+            others = np.arange(len(f)) != u
+            _, r = _chebyshev(E[others], f[others], cap=10.0, eq=(E[u], f[u]))
+            assert abs(R[u] - r) <= 1e-9
+            assert abs(E[u] @ C[u] - f[u]) <= 1e-9
+            assert np.all(E[others] @ C[u] + R[u] <= f[others] + 1e-9)
+            checked += 1
+            redundant += R[u] < -1e-6
+    assert checked > 200 and redundant > 20
+
+
+def test_row_by_row_facet_lps_give_the_same_partition(monkeypatch):
+    """When the joint LP reports no optimum, the rows are solved one by one: the same regions."""
+    import companion.theory.mpqp as mpqp_module
+    monkeypatch.setattr(mpqp_module, "QHULL_MAX_DIM", 1)
+    joint = solve(double_integrator(10, 5))
+    monkeypatch.setattr(mpqp_module, "_facet_balls", lambda E, f, cap: None)
+    one_by_one = solve(double_integrator(10, 5))
+    assert len(one_by_one.regions) == len(joint.regions) == 43
+    assert [r.active for r in one_by_one.regions] == [r.active for r in joint.regions]
+    for a, b in zip(one_by_one.regions, joint.regions):
+        assert np.array_equal(a.K, b.K) and np.array_equal(a.E, b.E)
+
+
 def test_saved_tree_is_loaded_not_rebuilt(tmp_path, di_solutions, monkeypatch):
     from companion.theory.point_location import HyperplaneTree
     _, sol = di_solutions[(10, 10)]
