@@ -21,6 +21,12 @@ direction, or after ``reorder_hold_s``), and sent twice with probability ``dupli
 Time is the proxy's clock: wall seconds since start, or whatever a caller passes to
 :meth:`FaultProxy.step` (a step function, e.g. simulation time), so a cut can be scheduled in
 either.
+
+Both sockets get the receive buffer the harness's ground station uses
+(``mpflight.gcs_client.RECEIVE_BUFFER_BYTES``), so a burst while the proxy's thread stalls is
+not lost beyond the seeded faults; datagrams the kernel still drops for a full buffer are
+counted (Linux ``SO_RXQ_OVFL``) as ``kernel_dropped`` in the direction's counters, a key
+present only once there was such a drop.
 """
 from __future__ import annotations
 
@@ -36,6 +42,9 @@ DIRECTIONS = ("up", "down")
 #: then MAX_FLIPS bit positions (always drawn, so the stream position never depends on the data)
 MAX_FLIPS = 8
 DRAWS = 6 + MAX_FLIPS
+#: Linux's socket option that attaches the socket's cumulative drop count to each datagram read
+#: (``socket`` does not name it; include/uapi/asm-generic/socket.h)
+SO_RXQ_OVFL = 40
 
 
 @dataclass(frozen=True)
@@ -176,16 +185,25 @@ class FaultProxy:
     """
 
     def __init__(self, listen: Address, target: Address, config: FaultConfig, seed: int,
-                 config_down: FaultConfig | None = None) -> None:
+                 config_down: FaultConfig | None = None,
+                 receive_buffer_bytes: int | None = None) -> None:
+        """``receive_buffer_bytes``: SO_RCVBUF of both sockets (default: the GCS client's)."""
         import socket
+
+        from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
 
         self.seed = seed
         self.target = target
         self.client: Address | None = None
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._drop_counting = True
         for sock in (self.front, self.back):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF,
+                            receive_buffer_bytes or RECEIVE_BUFFER_BYTES)
+            self._count_kernel_drops(sock)
             sock.setblocking(False)
+        self._kernel_drops = {"up": 0, "down": 0}   # the sockets' cumulative counts last seen
         self.front.bind(listen)
         self.back.bind((listen[0], 0))
         self.channels = make_channels(config, seed)
@@ -200,16 +218,41 @@ class FaultProxy:
     def counters(self) -> dict[str, dict[str, int]]:
         return {d: dict(c.counters) for d, c in self.channels.items()}
 
+    def _count_kernel_drops(self, sock) -> None:
+        import socket
+
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        except OSError:             # not Linux: drops go uncounted
+            self._drop_counting = False
+
+    def _note_kernel_drops(self, direction: str, ancillary: list) -> None:
+        """Count the drops the kernel reports with a datagram (a cumulative uint32 per socket;
+        it is attached once the socket has dropped one, so a drop shows with the next read)."""
+        import socket
+
+        for level, kind, payload in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(payload) >= 4:
+                total = int.from_bytes(payload[:4], sys.byteorder)
+                new = (total - self._kernel_drops[direction]) % (1 << 32)
+                self._kernel_drops[direction] = total
+                if new:
+                    self.channels[direction].counters["kernel_dropped"] += new
+
     def _read(self, sock, direction: str, now_s: float) -> int:
+        import socket
+
+        ancillary_size = socket.CMSG_SPACE(4) if self._drop_counting else 0
         n = 0
         while True:
             try:
-                data, addr = sock.recvfrom(65535)
+                data, ancillary, _, addr = sock.recvmsg(65535, ancillary_size)
             except BlockingIOError:
                 return n
             except ConnectionResetError:
                 self.errors["icmp_errors"] += 1
                 continue
+            self._note_kernel_drops(direction, ancillary)
             if direction == "up":
                 self.client = addr
             self.channels[direction].submit(data, now_s)

@@ -263,3 +263,90 @@ def test_proxy_threads_forward_on_the_wall_clock():
     assert threads.counters() == {"bridge": {"seed": 9, "up": {"received": 1, "delayed": 1,
                                                                 "sent": 1, "duplicated": 0},
                                              "down": {"sent": 0}}}
+
+
+#: kernel bytes a small datagram takes in a receive buffer (payload plus sk_buff, about 1 KiB on
+#: Linux for these): the burst is sized from the buffer asked for, well past a default buffer's
+#: share (net.core.rmem_default, 208 KiB here: about 200 of these datagrams)
+DATAGRAM_COST_BYTES = 2048
+
+
+def _big_socket():
+    from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    return sock
+
+
+def _burst_size() -> int:
+    from pathlib import Path
+
+    from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
+    cap = Path("/proc/sys/net/core/rmem_max")
+    limit = int(cap.read_text()) if cap.exists() else RECEIVE_BUFFER_BYTES
+    return min(RECEIVE_BUFFER_BYTES, limit) // DATAGRAM_COST_BYTES
+
+
+def _drain(sock) -> list[bytes]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(65535))
+        except BlockingIOError:
+            return out
+
+
+def test_a_burst_beyond_a_default_buffer_passes_a_clean_proxy_both_ways():
+    """The whole burst is sent before the proxy reads one (a stalled proxy thread at 60x
+    lockstep); with 0 faults every datagram must arrive, in order, each way. Fails with the
+    kernel's default receive buffer (about a tenth of the burst gets through)."""
+    n = _burst_size()
+    server, client = _big_socket(), _big_socket()
+    proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED)
+    data = _numbered(n)
+    try:
+        for d in data:
+            client.sendto(d, proxy.address)
+        proxy.step(0.0)
+        assert _drain(server) == data
+        for d in data:
+            server.sendto(d, proxy.back.getsockname())
+        proxy.step(0.001)
+        assert _drain(client) == data
+        counters = proxy.counters()
+        assert counters["up"]["sent"] == counters["down"]["sent"] == n
+        assert "kernel_dropped" not in counters["up"] and "kernel_dropped" not in counters["down"]
+        print(f"burst of {n} datagrams each way, all delivered")
+    finally:
+        proxy.close()
+        client.close()
+        server.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL is Linux's")
+def test_datagrams_the_kernel_drops_for_a_full_buffer_are_counted():
+    """A proxy with the smallest buffer the kernel grants (a few KiB) takes a burst of 200: most
+    are dropped by the kernel, and the count (reported with the next datagram read, here one
+    sent after the burst) equals exactly what was sent minus what was read."""
+    server = _big_socket()
+    proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED,
+                       receive_buffer_bytes=1)
+    client = _big_socket()
+    try:
+        for d in _numbered(200):
+            client.sendto(d, proxy.address)
+        proxy.step(0.0)
+        client.sendto(b"after", proxy.address)
+        for _ in range(100):
+            if proxy.step(0.001):
+                break
+        up = proxy.counters()["up"]
+        assert up["received"] < 100                       # the small buffer did overflow
+        assert up["kernel_dropped"] == 201 - up["received"]
+        assert len(_drain(server)) == up["sent"] == up["received"]
+    finally:
+        proxy.close()
+        client.close()
+        server.close()
