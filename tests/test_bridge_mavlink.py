@@ -70,6 +70,19 @@ def _run(trim_controls, duration, *args, timeout="5", **client_kw):
     return client, run["counters"], run["err"]
 
 
+class RecordingClient(LockstepClient):
+    """A LockstepClient that records the stamp and wall time (perf_counter) of every answer."""
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.answered: list[tuple[int, float]] = []
+
+    def answer(self, time_usec: int) -> None:
+        import time
+        super().answer(time_usec)
+        self.answered.append((time_usec, time.perf_counter()))
+
+
 def _euler(q):
     w, x, y, z = q
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
@@ -288,8 +301,8 @@ def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(tmp_path, trim
     sc.write_text("[failsafe]\ntimeout_s = 60.0\n")
     for speedup, duration in ((4.0, 2.0), (0.8, 1.5)):
         arrivals = {}   # frame time stamp -> wall time it arrived at the client
-        client = LockstepClient(trim_controls, on_message=lambda m: m.get_type() == "HIL_SENSOR"
-                                and arrivals.setdefault(m.time_usec, time.perf_counter()))
+        client = RecordingClient(trim_controls, on_message=lambda m: m.get_type() == "HIL_SENSOR"
+                                 and arrivals.setdefault(m.time_usec, time.perf_counter()))
         with _bridge(client, str(sc), "--realtime", "--speedup", str(speedup), "--duration",
                      str(duration)) as run:
             client.serve(until_usec=frame_time_us(round(duration * FS) - 1, FS),
@@ -303,14 +316,27 @@ def test_realtime_paces_by_the_wall_clock_with_fractional_speedup(tmp_path, trim
         fastest = min(arrivals[b] - arrivals[a] for a, b in zip(stamps, stamps[PACE_FRAMES:])
                       if a in arrivals and b in arrivals)
         assert fastest <= 1.5 * paced, (speedup, fastest, paced)
-        # the bridge took commands, and none the client did not send. Not asserted here: a
-        # failsafe (60 s of patience on a 2 s run cannot engage) or stale answers (a paced wait
-        # takes a command whatever frame it echoes, so none is ever stale), and no lower bound
-        # on the answers taken: the bridge reads one datagram a frame once it is late, so on a
-        # loaded machine the answers left unread at its end can be many of a 0.5 s run's. That
-        # realtime commands are taken and flown is checked by test_fly_faults.py's realtime
-        # flight (slow: lossy links, all 7 waypoints reached at 3x real time).
-        assert 1 <= counters["answers"] <= client.answers
+        # every command sent was taken except those still queued at the bridge's end (a paced
+        # wait takes any command, so none is stale). Each frame the bridge reads at least one
+        # queued datagram and the client sends one answer a frame, so a backlog builds only
+        # while the client lags behind the schedule (a stall, then a burst): the unread are at
+        # most twice the client's largest lag in frames, plus the last frame's answer and one
+        # in flight. The lag is measured from its answers' wall times against the frame slots
+        # (the earliest answer on schedule as the origin: an over-estimate when the bridge is
+        # late too), so the bound grows with the load the run met and is a few frames when it
+        # met none; a bridge ignoring realtime commands, or taking one in two, fails it.
+        lag = _lag_frames(client.answered, FS * speedup)
+        unread = client.answers - counters["answers"]
+        assert 0 <= unread <= 2 * lag + 2, (speedup, unread, lag)
+        print(f"speedup {speedup}: {client.answers} commands sent, {unread} unread at the end, "
+              f"client lag up to {lag} frames")
+
+
+def _lag_frames(answered: list[tuple[int, float]], frames_per_wall_s: float) -> int:
+    """The client's largest lag behind the frame schedule, frames (rounded up): answer wall
+    times minus their frames' slots (stamp / speed-up), from the smallest such offset."""
+    offsets = [wall - stamp / 1e6 * FS / frames_per_wall_s for stamp, wall in answered]
+    return math.ceil((max(offsets) - min(offsets)) * frames_per_wall_s)
 
 
 def test_main_job_hold_trim_prints_where_it_went():
@@ -333,12 +359,12 @@ def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim
     answers: the bridge leaves the failsafe and steps in lockstep again, to the last frame."""
     sc = tmp_path / "restart.toml"
     sc.write_text("[lockstep]\nspeedup = 4.0\nresends = 3\n")
-    first = LockstepClient(trim_controls, stop_answering_at=frame_time_us(241, FS))
+    first = RecordingClient(trim_controls, stop_answering_at=frame_time_us(241, FS))
     port = first.port
     with _bridge(first, str(sc), "--duration", "12", timeout="0.25") as run:
         first.serve(until_usec=frame_time_us(241 + 120, FS), idle_timeout_s=60.0)
         first.close()                                   # dies without a word
-        second = LockstepClient(trim_controls, bind=("127.0.0.1", port))
+        second = RecordingClient(trim_controls, bind=("127.0.0.1", port))
         second.serve(until_usec=frame_time_us(12 * 120 - 1, FS), idle_timeout_s=30.0)
         second.close()
     c, err = run["counters"], run["err"]
@@ -349,12 +375,21 @@ def test_restarted_companion_brings_the_bridge_back_into_lockstep(tmp_path, trim
     # in the socket when the bridge stopped reading after its last frame (a few, under load)
     unread = first.answers + second.answers - (c["answers"] + c["stale_answers"])
     assert second.answers > 300 and 0 <= unread <= 5, unread
-    # stale: the new companion's answers to paced frames older than the one that brought the
-    # bridge back (as many as it lagged behind, 2 ms of wall time a frame at 4x: a few, or tens
-    # on a loaded machine). A bridge that never returned to lockstep would count none (a paced
-    # wait takes a command whatever frame it echoes): that failure is the "back in lockstep"
-    # and frame-count asserts' to catch
-    assert c["stale_answers"] <= 120
+    # stale, predicted from what the clients sent: the bridge returned at frame R taking the
+    # first answer it read (whatever frame it echoed); the new companion's other answers to
+    # frames up to R were queued behind it and are stale in lockstep from R + 1 on, as is every
+    # second answer to one frame (a re-send under load). Those left unread at the end (above)
+    # may be missing. A bridge that took a stale answer as frame R+1's, or dropped them
+    # uncounted, misses the prediction; one that never re-locked fails "back in lockstep".
+    back = int(re.search(r"frame (\d+) \(t=[0-9.]+ s\): companion answers again", err).group(1))
+    stamps = [t for t, _ in first.answered + second.answered]
+    repeats = len(stamps) - len(set(stamps))
+    behind = sum(1 for t, _ in second.answered if t <= frame_time_us(back, FS)) - 1
+    predicted = behind + repeats
+    assert predicted - unread <= c["stale_answers"] <= predicted, (c["stale_answers"], behind,
+                                                                   repeats, unread)
+    print(f"back at frame {back}: {c['stale_answers']} stale ({behind} behind it, {repeats} "
+          f"repeated, {unread} unread)")
 
 
 def test_no_companion_in_lockstep_is_a_clear_error(tmp_path):
