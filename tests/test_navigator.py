@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from types import SimpleNamespace as NS
 
+import pytest
+
 from companion.flight.mission_files import load_mission
 from companion.link.params import Registry
 from companion.link.vehicle import Home, Vehicle
 from companion.link.wire import make_mav, mavlink2
-from companion.navigator import Navigator
+from companion.navigator import Navigator, NavState
 from tests.inprocess_loop import ROOT
 
 
@@ -36,3 +38,39 @@ def test_do_items_are_reached_when_passed_and_the_mission_completes():
     assert nav.completed and vehicle.mission_state == mavlink2.MISSION_STATE_COMPLETE
     sent = vehicle.drain(0)
     assert [m.seq for m in sent if m.get_type() == "MISSION_ITEM_REACHED"] == nav.reached
+
+
+def _flying_navigator(wind: tuple[float, float]) -> tuple[Navigator, NavState]:
+    """A Navigator flying the default mission, planned (first update) in ``wind`` (N, E m/s)."""
+    mission = load_mission(ROOT / "missions" / "default.waypoints")
+    nav = Navigator(Vehicle(make_mav()), Registry(),
+                    Home(mission.home_lat, mission.home_lon, mission.home_alt))
+    nav.load_mission(list(mission.items))
+    nav.start_mission(0, len(mission.items) - 1)
+    state = NavState(north=0.0, east=0.0, altitude=mission.home_alt + 100.0, vn=23.0, ve=0.0,
+                     climb_rate=0.0, airspeed=23.0, lat_deg=mission.home_lat,
+                     lon_deg=mission.home_lon)
+    nav.update(0.02, state, wind)
+    assert nav.replans == 0 and nav.guidance is not None
+    return nav, state
+
+
+@pytest.mark.parametrize("new, replans", [
+    ((0.0, 11.2), True),      # 1.2 m/s stronger: beyond the 1 m/s threshold
+    ((0.0, 10.9), False),     # 0.9 m/s stronger
+    ((0.0, 7.5), False),      # 2.5 m/s weaker: within the 3 m/s a weaker wind is given
+    ((0.0, 6.5), True),       # 3.5 m/s weaker
+    ((10.0, 0.0), False),     # direction alone: the same turn radius
+])
+def test_the_navigator_replans_when_its_wind_estimate_changes_beyond_its_thresholds(new, replans):
+    """Through Navigator.update (the wiring of replan_needed's thresholds: stronger 1 m/s,
+    weaker 3 m/s, the values docs and tests/test_dubins.py state; a swap, or a weaker threshold
+    left at its default, fails a row). A replan puts a new plan in place and remembers the wind
+    it was planned for: the next update in the same wind does not replan again."""
+    nav, state = _flying_navigator((0.0, 10.0))
+    plan = nav.guidance.plan
+    nav.update(0.02, state, new)
+    assert nav.replans == int(replans)
+    assert (nav.guidance.plan is not plan) is replans
+    nav.update(0.02, state, new)
+    assert nav.replans == int(replans)
