@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from contract.rotation import quat_to_dcm
+
 ALPHA_RANGE = (-0.1, 0.3)
 BETA_MAX = 0.2
 BANK_LIMIT = math.radians(30.0)
@@ -56,16 +58,6 @@ TRUTH_WIND, TRUTH_WIND_MEAN = "/truth/wind", "/truth/wind_mean"
 
 def _rms(x: list[float]) -> float | None:
     return float(math.sqrt(np.mean(np.square(x)))) if x else None
-
-
-def _quat_to_dcm(q) -> np.ndarray:
-    """Body-to-NED rotation matrix from a unit quaternion [w, x, y, z]; with four arrays of n
-    (``q`` of shape (4, n)) the n matrices as one (3, 3, n) array."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def _latest(times: list[int], t: int) -> int:
@@ -224,19 +216,32 @@ def _violations(reader, truth: list) -> dict[str, int]:
     return counts
 
 
-def _air_angles(truth: list, wind: list) -> tuple[np.ndarray, ...]:
-    """(alpha, beta, roll, pitch) in rad of every ``/truth/state`` sample, the wind the latest
-    ``/truth/wind`` at or before it (zero before the first). Body axes from the body-to-NED
-    quaternion [w, x, y, z] (:func:`_quat_to_dcm` of every sample at once)."""
+def latest_wind(truth: list, wind: list, hold_first: bool = False) -> np.ndarray:
+    """(n, 3) NED wind, m/s: for each of the n ``/truth/state`` samples the latest ``/truth/wind``
+    sample at or before it; before the first one (or with none) zero, or with ``hold_first``
+    the first one (none: zero)."""
+    if not wind:
+        return np.zeros((len(truth), 3))
+    i = np.searchsorted(np.array([t for t, _ in wind]), np.array([t for t, _ in truth]),
+                        side="right") - 1
+    w = np.array([x["wind_ned_mps"] for _, x in wind], dtype=float)[np.maximum(i, 0)]
+    return w if hold_first else np.where((i >= 0)[:, None], w, 0.0)
+
+
+def into_body(truth: list, vectors_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The truth samples' body-to-NED matrices R (3, 3, n), from their quaternions [w, x, y, z]
+    (:func:`contract.rotation.quat_to_dcm` of every sample at once), and R' v of each row v of
+    ``vectors_ned`` (n, 3): the vectors in body axes, as (3, n) (x fwd, y right, z down)."""
     q = np.array([st["q"] for _, st in truth], dtype=float)
-    v = np.array([st["v_ned_mps"] for _, st in truth], dtype=float)
-    if wind:
-        i = np.searchsorted(np.array([t for t, _ in wind]), np.array([t for t, _ in truth]),
-                            side="right") - 1
-        w = np.array([x["wind_ned_mps"] for _, x in wind], dtype=float)[np.maximum(i, 0)]
-        v = v - np.where((i >= 0)[:, None], w, 0.0)
-    R = _quat_to_dcm(q.T)                            # (3, 3, n): body to NED per sample
-    u, vb, wb = np.einsum("jin,nj->in", R, v)        # R' (v - wind): body axes
+    R = quat_to_dcm(q.T)
+    return R, np.einsum("jin,nj->in", R, vectors_ned)
+
+
+def _air_angles(truth: list, wind: list) -> tuple[np.ndarray, ...]:
+    """(alpha, beta, roll, pitch) in rad of every ``/truth/state`` sample: the relative wind
+    (velocity minus :func:`latest_wind`, NED) rotated into body axes (:func:`into_body`)."""
+    v = np.array([st["v_ned_mps"] for _, st in truth], dtype=float) - latest_wind(truth, wind)
+    R, (u, vb, wb) = into_body(truth, v)
     vt = np.maximum(np.sqrt(u * u + vb * vb + wb * wb), 1e-3)
     alpha = np.arctan2(wb, u)
     beta = np.arcsin(np.clip(vb / vt, -1.0, 1.0))

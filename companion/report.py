@@ -194,22 +194,25 @@ def fig_controls(d: LogData, plt):
     return _finish(fig, axes, "Control actions sent to the aircraft (cf. thesis fig. 11.16)")
 
 
+def wind_body(d: LogData):
+    """(3, n) the true wind in body axes at each truth sample, m/s: the latest ``/truth/wind``
+    (the first before it) rotated by the true attitude (``companion.metrics.into_body``)."""
+    from companion.metrics import into_body, latest_wind
+    return into_body(d.truth, latest_wind(d.truth, d.truth_wind, hold_first=True))[1]
+
+
 def fig_wind_body(d: LogData, plt):
     """Fig. 11.14: the true wind rotated into body axes with the true attitude."""
     import numpy as np
-    from companion.metrics import _quat_to_dcm
     fig, ax = plt.subplots(figsize=(9, 4.5))
     if not (d.truth and d.truth_wind):
         _no_data(ax, "truth wind")
         return fig
-    tw = np.array([t for t, _ in d.truth_wind])
-    idx = np.searchsorted(tw, [t for t, _ in d.truth], side="right") - 1
-    body = np.array([_quat_to_dcm(s["q"]).T @ np.asarray(d.truth_wind[max(i, 0)][1]["wind_ned_mps"])
-                     for (_, s), i in zip(d.truth, idx)])
+    body = wind_body(d)
     tt = np.array([t for t, _ in d.truth])
     for k, (label, style) in enumerate((("u_w (forward)", "b-"), ("v_w (right)", "r-"),
                                         ("w_w (down)", "g-"))):
-        ax.plot(tt, body[:, k], style, lw=1.0, label=label)
+        ax.plot(tt, body[k], style, lw=1.0, label=label)
     _style(ax, "wind in body axes (m/s)")
     return _finish(fig, [ax], "True wind in body axes (cf. thesis fig. 11.14)")
 

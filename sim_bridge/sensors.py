@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Sensors
 
 __all__ = ["sensor_rng", "quat_to_dcm", "isa_pressure", "isa_temperature", "isa_density",
@@ -42,16 +43,6 @@ _A, _E2 = 6378137.0, 6.69437999014e-3
 def sensor_rng(seed: int, name: str) -> np.random.Generator:
     """The generator of sensor ``name``: ``SeedSequence(seed, spawn_key=(crc32(name),))``."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
-
-
-def quat_to_dcm(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix body -> NED from the unit quaternion ``q = (w, x, y, z)``."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def isa_temperature(alt_m: float) -> float:

@@ -179,3 +179,39 @@ def test_mpc_counts_count_each_axis_record_by_its_flags():
     assert (got["mpc_steps"], got["mpc_fallbacks"], got["mpc_clipped"], got["mpc_infeasible"]) \
         == (want["steps"], want["fallbacks"], want["clipped"], want["infeasible"])
     assert want["clipped"] > 10 and want["fallbacks"] > 10
+
+
+# -- the truth in body axes, shared by the violations and the report's wind figure ---------------
+
+def test_one_rotation_for_both_sides():
+    """The bridge's sensors and the companion's metrics use contract.rotation's matrix, which is
+    scipy's body-to-NED matrix of the same quaternion (to 1e-12), one sample or n at once."""
+    from contract.rotation import quat_to_dcm
+    from sim_bridge import sensors
+    assert sensors.quat_to_dcm is quat_to_dcm
+    truth, _, _, rot = _samples(seed=6, n=50)
+    q = np.array([st["q"] for _, st in truth])
+    np.testing.assert_allclose(np.moveaxis(quat_to_dcm(q.T), 2, 0), rot.as_matrix(), atol=1e-12)
+    np.testing.assert_array_equal(quat_to_dcm(q[7]), quat_to_dcm(q.T)[:, :, 7])
+
+
+def test_the_reports_wind_in_body_axes_is_the_latest_wind_rotated_per_sample():
+    """companion.report.wind_body (vectorised, shared with metrics._air_angles) against the
+    per-sample loop it replaced: R(q)' times the latest truth wind at or before the sample, the
+    first wind before it (the first two truth samples here come before the first wind). Equal
+    to 1e-13 m/s (the two sum the three products in different orders: measured 3.6e-15 on
+    winds of up to 27 m/s), and to scipy's inverse rotation to 1e-12 m/s."""
+    from types import SimpleNamespace as NS
+
+    from contract.rotation import quat_to_dcm
+    from companion.report import wind_body
+    truth, wind, _, rot = _samples(seed=7, n=400)
+    assert truth[0][0] < wind[0][0]
+    wtimes = [t for t, _ in wind]
+    latest = [np.asarray(wind[max(np.searchsorted(wtimes, t, side="right") - 1, 0)][1]
+                         ["wind_ned_mps"]) for t, _ in truth]
+    loop = np.array([quat_to_dcm(st["q"]).T @ w for (_, st), w in zip(truth, latest)])
+    got = wind_body(NS(truth=truth, truth_wind=wind))
+    assert got.shape == (3, len(truth))
+    np.testing.assert_allclose(got.T, loop, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got.T, rot.inv().apply(np.array(latest)), rtol=0, atol=1e-12)
