@@ -589,25 +589,23 @@ class WindEstimator:
             self._predict(means.inputs, "gated")   # a roll manoeuvre: sideslip, not wind
             return
         y, alpha = self.model.measurement(fix, means)
-        t0 = time.perf_counter()
-        status, method = self._update(y, means.inputs)
         self._t_step = fix.t_meas
-        if status == "rejected":   # finite samples whose window means overflow: no measurement
+        if not np.isfinite(y).all():   # finite samples whose window means overflow: no measurement
             self.diagnostics.rejected += 1
             self._predict(means.inputs, "rejected")
             return
+        t0 = time.perf_counter()
+        status, method = self._update(y, means.inputs)
         self.diagnostics.steps += 1
         self.diagnostics.fallbacks += status == "fallback"
         self._publish(fix.t_meas, status, method, time.perf_counter() - t0, means.airspeed,
                       alpha, means.attitude)
 
     def _update(self, y: np.ndarray, u_prev: np.ndarray) -> tuple[str, str]:
-        """One filter step with the fix's measurement y; (status, method). The filter checks y:
-        a non-finite one is "rejected" and leaves (x, P) as they were (the caller predicts
-        through the fix, and the next fix restarts the filter from there; before the first
-        accepted fix the filter is dropped again, so that one starts it from the prior as ever)."""
+        """One filter step with the fix's finite measurement y; (status, method). (A non-finite
+        y never comes here: :meth:`_measure` predicts through that fix instead, and the next
+        fix restarts the filter from there, or starts it from the prior before the first.)"""
         c = self.config
-        first = self._filter is None
         if self._filter is None or self._restart:
             x0, P0 = self._x, self._P
             if self._filter is not None:   # a restart after a gap: the prior of this fix
@@ -623,16 +621,8 @@ class WindEstimator:
             self._restart = False
 
         est = self._filter.step(y, u_prev)
-        if c.estimator == "kf":
-            status, method = ("rejected" if est.rejected else "optimal"), "kf"
-        else:
-            status, method = est.status, est.method
-        if status == "rejected":
-            if first:
-                self._filter = None
-            return status, method
         self._x, self._P = est.x, est.P
-        return status, method
+        return ("optimal", "kf") if c.estimator == "kf" else (est.status, est.method)
 
     def _publish(self, t_s: float, status: str, method: str, solve_s: float,
                  tas: float = math.nan, alpha: float = math.nan, attitude=None) -> None:
