@@ -89,9 +89,11 @@ METRIC_TOPICS = ("/guidance/setpoint", "/mission/state", "/truth/state", TRUTH_W
 
 
 def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 20.0,
-                   reader=None) -> dict[str, Any]:
+                   reader=None, wind_max: bool = False) -> dict[str, Any]:
     """The summary dictionary (``SUMMARY_KEYS`` plus details) of the log at ``path``.
-    ``reader``: a ``companion.logread.TopicCache`` of ``METRIC_TOPICS`` already read."""
+    ``reader``: a ``companion.logread.TopicCache`` of ``METRIC_TOPICS`` already read;
+    ``wind_max``: also ``wind_max_error_mps``, the largest of the errors whose RMS is
+    ``wind_rms_error_mps`` (None without any; ``mpflight replay``'s comparison)."""
     from companion.logread import TopicCache, open_log
 
     out = empty_summary(waypoints_total, path)
@@ -111,7 +113,10 @@ def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 
     if setpoints:
         out["sim_seconds"] = (setpoints[-1][0] - setpoints[0][0]) * 1e-9
     out.update(_tracking(setpoints, missions, truth))
-    out["wind_rms_error_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s))
+    errs = wind_errors(reader, setpoints, wind_skip_s)
+    out["wind_rms_error_mps"] = _rms(errs)
+    if wind_max:
+        out["wind_max_error_mps"] = max(errs) if errs else None
     out["wind_rms_error_mean_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s,
                                                       truth_topic=TRUTH_WIND_MEAN))
     out.update(_mpc_counts(reader))

@@ -292,14 +292,12 @@ def log_statistics(path: str) -> dict[str, Any]:
     """``companion.metrics.flight_metrics`` of a log plus the wind max error and MPC solve-time
     and region-change statistics (units: m, m/s, ms)."""
     from companion.logread import TopicCache, open_log
-    from companion.metrics import METRIC_TOPICS, flight_metrics, wind_errors
+    from companion.metrics import METRIC_TOPICS, flight_metrics
 
     reader = TopicCache(open_log(path), METRIC_TOPICS)
     missions = list(reader.json_messages("/mission/state"))
     total = missions[-1][1].get("count", 0) if missions else 0
-    stats = flight_metrics(path, total, reader=reader)
-    errs = wind_errors(reader, list(reader.json_messages("/guidance/setpoint")))
-    stats["wind_max_error_mps"] = max(errs) if errs else None
+    stats = flight_metrics(path, total, reader=reader, wind_max=True)
     stats.update(mpc_statistics(list(reader.json_messages("/mpc/output"))))
     return stats
 

@@ -141,6 +141,14 @@ def test_wind_error_is_against_the_total_wind_and_the_mean_wind_is_its_own_key()
     assert s["wind_rms_error_mps"] > 1.0
     assert set(metrics.SUMMARY_KEYS) <= set(s)
     assert "wind_rms_error_mean_mps" in metrics.summary_table(s)
+    # the replay's max error comes with the same errors; the fly summary has no such key
+    assert "wind_max_error_mps" not in s
+    with_max = metrics.flight_metrics("synthetic.mcap", 0, reader=_Reader(topics), wind_max=True)
+    keep = (np.asarray(t_est) >= t0) & ~np.isnan(est[:, 0])
+    i = np.searchsorted(t_truth, np.asarray(t_est)[keep], side="right") - 1
+    want_max = float(np.max(np.hypot(*(est[keep, :2] - total[i, :2]).T)))
+    assert with_max["wind_max_error_mps"] == pytest.approx(want_max, rel=1e-12)
+    assert with_max == {**s, "wind_max_error_mps": with_max["wind_max_error_mps"]}
 
 
 def test_a_log_without_the_mean_wind_has_no_mean_wind_error():
