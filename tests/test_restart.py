@@ -20,9 +20,12 @@ from companion.store import FILE_NAME
 from mpflight.harness import DEFAULT_MISSION
 
 #: "sim_bridge: t=12.342 s: no actuator command for 0.51 s: failsafe engaged (...)"
-FAILSAFE_LINE = re.compile(r"t=([\d.]+) s: no actuator command for ([\d.]+) s: failsafe engaged")
+FAILSAFE_LINE = re.compile(r"t=(?P<t>[\d.]+) s: no actuator command for ([\d.]+) s: "
+                           r"failsafe engaged")
 #: "sim_bridge: frame 4321 (t=36.008 s): no lockstep answer after 20 re-sends; ..."
-LOCKSTEP_TIMEOUT_LINE = re.compile(r"frame (\d+) \(t=([\d.]+) s\): no lockstep answer")
+LOCKSTEP_TIMEOUT_LINE = re.compile(r"frame (\d+) \(t=(?P<t>[\d.]+) s\): no lockstep answer")
+#: "sim_bridge: t=40.125 s: actuator commands are back: failsafe released"
+RELEASED_LINE = re.compile(r"t=(?P<t>[\d.]+) s: actuator commands are back: failsafe released")
 #: items of the default mission after which the companion is killed (waypoint 2: the 3rd item)
 KILL_AFTER = 2
 
@@ -41,6 +44,16 @@ def _wait_bridge_line(pair, pattern: re.Pattern, wall_s: float, since: int = 0) 
         time.sleep(0.05)
     raise AssertionError(f"no bridge line {pattern.pattern!r} in {wall_s} s: "
                          f"{''.join(pair.bridge.stderr[-10:])}")
+
+
+def _last_before(lines: list[str], pattern: re.Pattern, t_s: float) -> tuple[int, re.Match]:
+    """(index, match) of the last of ``lines`` matching ``pattern`` whose simulated time (its
+    group "t") is before ``t_s``: the bridge's frames only go forward, so its lines are in the
+    order of their times."""
+    found = [(i, m) for i, m in enumerate(map(pattern.search, lines))
+             if m and float(m.group("t")) < t_s]
+    assert found, f"no bridge line {pattern.pattern!r} before t={t_s} s: {''.join(lines[-10:])}"
+    return found[-1]
 
 
 def _stored(gcs) -> dict:
@@ -62,29 +75,19 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     sim_seen = gcs.sim_time_s
     # stopped first, the lockstep stands still where the companion stopped answering, whatever
     # the load (killed at once, the lockstep would run on for as long as the signal took): the
-    # bridge names that frame when it gives up on it (lockstep timeout), then the kill
-    stopped_at = len(gcs.pair.bridge.stderr)     # only lines after the stop count
+    # bridge names that frame when it gives up on it (lockstep timeout), then the kill. The
+    # waits only pace the test (a line collected late from before the stop may end one early);
+    # which lines are the stop's is decided at the end, from the whole stderr (_last_before)
+    since = len(gcs.pair.bridge.stderr)
     os.kill(gcs.pids[0], signal.SIGSTOP)
-    frame, stood_t = _wait_bridge_line(gcs.pair, LOCKSTEP_TIMEOUT_LINE, wall_s=60,
-                                       since=stopped_at).groups()
+    _wait_bridge_line(gcs.pair, LOCKSTEP_TIMEOUT_LINE, wall_s=60, since=since)
     gcs.kill_companion()
-    m = _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20, since=stopped_at)
-    engaged_t, silent_s = float(m.group(1)), float(m.group(2))
-    # the bridge waited 0.5 s of simulated time (its failsafe.timeout_s) after the last command
-    assert silent_s <= 1.0
-    # ... and that last command was the stopped companion's answer to the frame before the one
-    # the bridge stood at (t to 3 decimals, the silence to 2), after the telemetry the GCS saw
-    k = int(frame)
-    last_command_t = float(stood_t) * (k - 1) / k
-    assert abs((engaged_t - silent_s) - last_command_t) <= 0.006, (engaged_t, silent_s, stood_t)
-    assert sim_seen <= float(stood_t)
+    _wait_bridge_line(gcs.pair, FAILSAFE_LINE, wall_s=20, since=since)
     first_log = gcs.log
     wall_kill = time.monotonic()
 
     gcs.restart_companion()
-    print(f"stopped at sim {last_command_t:.3f} s (the GCS saw {sim_seen:.2f} s), killed; "
-          f"bridge failsafe engaged at t={engaged_t:.3f} s, "
-          f"{silent_s:.2f} s after the last command; new companion ready after "
+    print(f"stopped after the GCS saw sim {sim_seen:.2f} s, killed; new companion ready after "
           f"{time.monotonic() - wall_kill:.1f} s wall")
     cur = gcs.wait_message("MISSION_CURRENT", timeout=10, what="MISSION_CURRENT after restart")
     assert cur.seq == KILL_AFTER + 1
@@ -101,9 +104,6 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     gcs.wait_statustext(r"^Mission complete$", timeout=60)
     print(f"resumed at item {KILL_AFTER + 1}, reached {gcs.client.reached}, mission complete "
           f"at sim {gcs.sim_time_s:.1f} s")
-    back = _wait_bridge_line(gcs.pair, re.compile(r"failsafe released"), wall_s=5,
-                             since=stopped_at)
-    assert back is not None
 
     # the killed companion's log: readable by streaming, and recoverable into an indexed one
     killed = open_log(first_log)
@@ -119,6 +119,7 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     assert {"/mavlink/in/raw", "/mavlink/out/raw", "/mission/state"} <= topics
     # the new companion's log: complete, with the restore event and the stored state attached
     gcs.pair.stop()
+    _assert_the_failsafe_followed_the_stop(gcs, sim_seen)
     with open(gcs.log, "rb") as f:
         reader = make_reader(f)
         events = [json.loads(msg.data)
@@ -133,3 +134,48 @@ def test_sigkill_mid_mission_then_restart_resumes_and_completes(sitl):
     result = replay(str(gcs.log))
     assert result.matches, result.difference and result.difference.describe()
     assert result.compared > 10_000
+
+
+def _assert_the_failsafe_followed_the_stop(gcs, sim_seen: float) -> None:
+    """With the pair stopped (the bridge's stderr complete): the stop's lockstep timeout and
+    failsafe are the last such lines before the first frame the new companion received (its
+    log's first HIL_SENSOR), whatever a loaded machine printed before the stop or after the
+    restart, and however late the lines were collected."""
+    first_new = next(iter(open_log(gcs.log).json_messages("/mavlink/in/HIL_SENSOR")))[1]
+    t_new = first_new["time_usec"] * 1e-6
+    lines = gcs.pair.bridge.stderr
+    i_stood, stood = _last_before(lines, LOCKSTEP_TIMEOUT_LINE, t_new)
+    i_engaged, m = _last_before(lines, FAILSAFE_LINE, t_new)
+    engaged_t, silent_s = float(m.group("t")), float(m.group(2))
+    assert i_stood < i_engaged
+    # released by the new companion's commands, not before
+    released = [RELEASED_LINE.search(line) for line in lines[i_engaged:]]
+    assert any(r and float(r.group("t")) >= t_new for r in released), lines[i_engaged:]
+    # the bridge waited 0.5 s of simulated time (its failsafe.timeout_s) after the last command
+    assert silent_s <= 1.0
+    # ... and that last command was the stopped companion's answer to the frame before the one
+    # the bridge stood at (t to 3 decimals, the silence to 2), after the telemetry the GCS saw
+    k, stood_t = int(stood.group(1)), float(stood.group("t"))
+    last_command_t = stood_t * (k - 1) / k
+    assert abs((engaged_t - silent_s) - last_command_t) <= 0.006, (engaged_t, silent_s, stood_t)
+    assert sim_seen <= stood_t
+    print(f"stopped at sim {last_command_t:.3f} s (the GCS saw {sim_seen:.2f} s); bridge "
+          f"failsafe engaged at t={engaged_t:.3f} s, {silent_s:.2f} s after the last command; "
+          f"the new companion's first frame t={t_new:.3f} s")
+
+
+def test_the_stops_lines_are_found_among_stale_and_later_ones():
+    """What the old offset could not tell apart: a lockstep timeout under load just before the
+    stop (collected after the offset was read) and one after the restart; _last_before picks the
+    stop's own lines by their simulated times against the new companion's first frame."""
+    lines = ["sim_bridge: frame 9990 (t=83.250 s): no lockstep answer after 20 re-sends; ...\n",
+             "sim_bridge: frame 9991 (t=83.258 s): companion answers again; back in lockstep\n",
+             "sim_bridge: frame 10068 (t=83.900 s): no lockstep answer after 20 re-sends; ...\n",
+             "sim_bridge: t=84.408 s: no actuator command for 0.51 s: failsafe engaged (...)\n",
+             "sim_bridge: frame 10215 (t=85.125 s): companion answers again; back in lockstep\n",
+             "sim_bridge: t=85.125 s: actuator commands are back: failsafe released\n",
+             "sim_bridge: frame 10300 (t=85.833 s): no lockstep answer after 20 re-sends; ...\n"]
+    i, stood = _last_before(lines, LOCKSTEP_TIMEOUT_LINE, 85.125)
+    assert (i, stood.group(1)) == (2, "10068")
+    i, engaged = _last_before(lines, FAILSAFE_LINE, 85.125)
+    assert (i, engaged.group("t")) == (3, "84.408")
