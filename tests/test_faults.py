@@ -16,6 +16,8 @@ import pytest
 from companion.link.endpoint import UdpEndpoint
 from companion.link.wire import make_mav, pack
 from mpflight.faults import FaultConfig, FaultProxy, flip_bits, make_channels
+from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
+from tests.test_gcs_client import DATAGRAM_COST_BYTES, _kernel_cap
 
 SEED = 20261212
 N = 3000
@@ -265,14 +267,8 @@ def test_proxy_threads_forward_on_the_wall_clock():
                                              "down": {"sent": 0}}}
 
 
-#: kernel bytes a small datagram takes in a receive buffer (payload plus sk_buff, about 1 KiB on
-#: Linux for these): the burst is sized from the buffer asked for, well past a default buffer's
-#: share (net.core.rmem_default, 208 KiB here: about 200 of these datagrams)
-DATAGRAM_COST_BYTES = 2048
-
-
 def _big_socket():
-    from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
+    """A loopback socket with the GCS client's receive buffer."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
     sock.bind(("127.0.0.1", 0))
@@ -281,12 +277,9 @@ def _big_socket():
 
 
 def _burst_size() -> int:
-    from pathlib import Path
-
-    from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
-    cap = Path("/proc/sys/net/core/rmem_max")
-    limit = int(cap.read_text()) if cap.exists() else RECEIVE_BUFFER_BYTES
-    return min(RECEIVE_BUFFER_BYTES, limit) // DATAGRAM_COST_BYTES
+    """Datagrams filling half the buffer asked for (tests/test_gcs_client.py's sizing): about
+    ten times what a default buffer (net.core.rmem_default, 208 KiB here) holds."""
+    return min(RECEIVE_BUFFER_BYTES, _kernel_cap()) // DATAGRAM_COST_BYTES
 
 
 def _drain(sock) -> list[bytes]:
