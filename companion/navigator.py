@@ -20,13 +20,15 @@ Frames: local north/east metres about home (``companion.flight.geo``), altitudes
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
 from companion.flight.dubins import Pose, replan_needed
 from companion.flight.geo import LocalFrame
-from companion.flight.guidance import (GuidanceConfig, GuidanceOutput, LateralConfig,
-                                       MissionGuidance, SpeedConfig, airspeed_for_groundspeed)
+from companion.flight.guidance import (ClimbEnvelope, GuidanceConfig, GuidanceOutput,
+                                       LateralConfig, LongitudinalConfig, MissionGuidance,
+                                       SpeedConfig, airspeed_for_groundspeed)
 from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedSetting,
                                       plan_mission, replan)
 from companion.link.commands import set_home_or_here
@@ -44,6 +46,14 @@ PLANNER_BANK_MARGIN = math.radians(5.0)
 #: no longer be flyable) or falls below it by REPLAN_WEAKER_MPS (its turns are wider than needed)
 REPLAN_STRONGER_MPS = 1.0
 REPLAN_WEAKER_MPS = 3.0
+
+
+@functools.lru_cache(maxsize=None)
+def model_climb_envelope(path: str | None = None) -> ClimbEnvelope | None:
+    """The climb envelope of the linear-model file at ``path`` (default: the shipped model the
+    autopilot flies), read once per process; None if the file has no climb-performance record."""
+    from contract.linear_model import SHIPPED_MODEL, LinearModel
+    return ClimbEnvelope.from_model(LinearModel.load(path or SHIPPED_MODEL))
 
 
 @dataclass(frozen=True)
@@ -68,11 +78,15 @@ class NavState:
 
 class Navigator:
     """Modes, mission and guidance (see the module docstring). ``params`` is the GCS parameter
-    registry (AIRSPEED_CRUISE, AIRSPEED_MIN/MAX, BANK_LIMIT_DEG, LOITER_RADIUS are used)."""
+    registry (AIRSPEED_CRUISE, AIRSPEED_MIN/MAX, BANK_LIMIT_DEG, LOITER_RADIUS are used).
+    ``climb_envelope`` bounds guidance's climb and sink rates (``LongitudinalConfig``); by
+    default the shipped linear model's (:func:`model_climb_envelope`)."""
 
-    def __init__(self, vehicle: Vehicle, params: Registry, home: Home | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, params: Registry, home: Home | None = None,
+                 climb_envelope: ClimbEnvelope | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
+        self.climb_envelope = climb_envelope or model_climb_envelope()
         self.items: list[MissionItem] = []
         self.mission: Mission | None = None
         self.guidance: MissionGuidance | None = None
@@ -233,6 +247,7 @@ class Navigator:
         planner = PlannerConfig(bank_limit=max(bank - PLANNER_BANK_MARGIN, math.radians(5.0)),
                                 loiter_radius=self.params.get("LOITER_RADIUS"))
         guidance = GuidanceConfig(lateral=LateralConfig(bank_limit=bank),
+                                  longitudinal=LongitudinalConfig(envelope=self.climb_envelope),
                                   speed=SpeedConfig(self.params.get("AIRSPEED_MIN"),
                                                     self.params.get("AIRSPEED_MAX")))
         return planner, guidance

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,9 @@ import numpy as np
 
 FORMAT = "mpflight-linear-model"
 VERSION = 1
+
+#: the shipped linear model of the Aerosonde (23 m/s, 1000 m), what the companion flies
+SHIPPED_MODEL = Path(__file__).resolve().parent / "data" / "aerosonde_23ms_1000m.json"
 
 _MATRICES = ("A", "B", "G", "C", "D", "Ad", "Bd", "Gd")
 
@@ -65,6 +69,29 @@ class LinearModel:
             setattr(self, key, arr)
         if not (self.dt > 0):
             raise LinearModelError(f"dt must be positive, got {self.dt}")
+
+    def climb_performance(self) -> dict[str, list[float]] | None:
+        """``meta["climb_performance"]`` (written by ``mpflight linearize``): steady, straight,
+        wings-level climb rates (m/s, up positive) at constant true airspeed in calm air at the
+        record's ``altitude`` (m), at throttle 0 (``idle_climb_rate``, negative: the idle
+        glide's sink) and 1 (``full_throttle_climb_rate``), over ``airspeed`` (m/s, increasing).
+        None when the file has no such record (older files)."""
+        rec = self.meta.get("climb_performance")
+        if rec is None:
+            return None
+        keys = ("airspeed", "idle_climb_rate", "full_throttle_climb_rate")
+        try:
+            out = {k: [float(x) for x in rec[k]] for k in keys}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LinearModelError(f"meta.climb_performance: needs numeric lists {keys}: "
+                                   f"{exc!r}") from exc
+        v = out["airspeed"]
+        if not v or any(len(out[k]) != len(v) for k in keys) or \
+                any(b <= a for a, b in zip(v, v[1:])) or \
+                not all(map(math.isfinite, sum(out.values(), []))):
+            raise LinearModelError("meta.climb_performance: airspeed must increase and the "
+                                   "three lists be finite and of one non-zero length")
+        return out
 
     def to_dict(self) -> dict:
         d = {"format": FORMAT, "version": VERSION,

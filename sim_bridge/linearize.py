@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_bridge.fdm import DEFLECTION_MAX_RAD, AerosondeFDM, AirState, aircraft_hash, body_to_ned
-from sim_bridge.trim import TrimPoint, air_velocity_body, evaluate, trim
+from sim_bridge.trim import TrimPoint, air_velocity_body, climb_performance, evaluate, trim
 
 STATES = ("u", "w", "q", "theta", "h", "v", "p", "r", "phi", "psi")
 INPUTS = ("delta_e", "delta_a", "delta_r", "delta_t")
@@ -152,6 +152,7 @@ def linear_model(tp: TrimPoint, dt: float = 0.05, fdm: AerosondeFDM | None = Non
                  "u - wind_u, v - wind_v, w - wind_w; wind is the velocity the air moves with.",
         "fdm_dt": fdm.dt,
         "modes": [m.to_dict() for m in modes(A)],
+        "climb_performance": climb_performance(tp.altitude, fdm),
     }
     return LinearModel(states=list(STATES), inputs=list(INPUTS), disturbances=list(DISTURBANCES),
                        outputs=list(STATES), A=A, B=B, G=G, C=np.eye(len(STATES)),

@@ -126,3 +126,55 @@ def start_trimmed(fdm: AerosondeFDM, tp: TrimPoint, lat_deg: float, lon_deg: flo
     fdm.put_state(tp.air_state(math.radians(lat_deg), math.radians(lon_deg)), tp.controls,
                   tp.wind_ned, settle_frames=SETTLE_FRAMES)
     fdm.exec.set_sim_time(0.0)
+
+
+def steady_climb(airspeed: float, throttle: float, tp: TrimPoint,
+                 fdm: AerosondeFDM) -> tuple[float, bool]:
+    """Climb rate (m/s, up positive; negative: a sink) of steady, straight, wings-level flight
+    at ``airspeed`` (m/s TAS) and fixed ``throttle`` (0..1) at ``tp``'s altitude in calm air:
+    the flight-path angle gamma, alpha and the elevator solve u_dot = w_dot = q_dot = 0 with
+    theta = alpha + gamma, the climb rate being V sin(gamma) (the energy balance
+    (T - D) V / (m g) at constant airspeed, found by JSBSim's forces). Aileron and rudder stay
+    at ``tp``'s. Returns (climb rate, converged)."""
+    from scipy.optimize import least_squares
+
+    def state_of(z):
+        return AirState(lat_rad=0.0, lon_rad=0.0, alt_m=tp.altitude,
+                        euler=np.array([0.0, z[0] + z[2], 0.0]),
+                        vel_air_body=air_velocity_body(airspeed, z[0], 0.0),
+                        omega_body=np.zeros(3))
+
+    def residual(z):
+        controls = [tp.controls[0], z[1], tp.controls[2], throttle]
+        return evaluate(fdm, state_of(z), controls, np.zeros(3))[[0, 2, 4]]
+
+    z0 = np.array([tp.alpha, tp.controls[1], 0.0])
+    sol = least_squares(residual, z0, bounds=([-0.3, -1.0, -0.5], [0.5, 1.0, 0.5]),
+                        x_scale=[0.05, 0.1, 0.05], xtol=1e-14, ftol=1e-14, gtol=1e-14,
+                        max_nfev=200)
+    res = float(np.max(np.abs(residual(sol.x))))
+    return float(airspeed * math.sin(sol.x[2])), res < TOLERANCE
+
+
+#: airspeeds (m/s) of the climb-performance table: the model's validity starts at 15 m/s
+CLIMB_TABLE_AIRSPEEDS = tuple(float(v) for v in range(15, 36))
+
+
+def climb_performance(altitude: float, fdm: AerosondeFDM,
+                      airspeeds=CLIMB_TABLE_AIRSPEEDS) -> dict:
+    """The steady climb rates at idle and at full throttle (``steady_climb``) at ``altitude``
+    over ``airspeeds``, keeping the airspeeds where both converge (below about 21 m/s the
+    elevator cannot hold the angle of attack): the record the linear-model file carries as
+    ``meta["climb_performance"]`` (``contract.linear_model``), from which guidance limits its
+    climb and sink rates. Each airspeed starts from its level trim."""
+    table = {"altitude": float(altitude), "airspeed": [], "idle_climb_rate": [],
+             "full_throttle_climb_rate": []}
+    for v in airspeeds:
+        tp = trim(v, altitude, fdm=fdm)
+        idle, ok_idle = steady_climb(v, 0.0, tp, fdm)
+        full, ok_full = steady_climb(v, 1.0, tp, fdm)
+        if ok_idle and ok_full:
+            table["airspeed"].append(float(v))
+            table["idle_climb_rate"].append(idle)
+            table["full_throttle_climb_rate"].append(full)
+    return table

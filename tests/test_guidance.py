@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from companion.flight.dubins import Arc, Path, Pose
-from companion.flight.guidance import (AltitudeReference, LateralGuidance, LongitudinalConfig,
-                                       MissionGuidance, airspeed_for_groundspeed, wind_correction)
+from companion.flight.guidance import (AltitudeReference, ClimbEnvelope, GuidanceConfig,
+                                       LateralGuidance, LongitudinalConfig, MissionGuidance,
+                                       airspeed_for_groundspeed, wind_correction)
 from companion.flight.mission_files import load_mission
 from companion.flight.planner import GROUNDSPEED, plan_mission
 from companion.mission import POSITION_COMMANDS
@@ -151,6 +152,45 @@ def test_altitude_reference_profile():
     ref = AltitudeReference(1000.0, config=cfg)
     worst = min(ref.update(900.0, dt, 15.0)[1] for _ in range(3000))
     assert worst == pytest.approx(-15.0 * math.sin(math.radians(10)))
+
+
+#: a made-up envelope: full-throttle climb 4 -> 1 m/s and idle sink 1 -> 3 m/s over 20..30 m/s
+ENVELOPE = ClimbEnvelope((20.0, 25.0, 30.0), (-1.0, -2.0, -3.0), (4.0, 3.0, -0.5))
+
+
+def test_climb_envelope_interpolates_and_clamps():
+    """Linear in airspeed between the table's points, the end values beyond it, never below 0
+    (at 30 m/s full throttle cannot hold level: no climb at all)."""
+    assert ENVELOPE.rates(22.5) == pytest.approx((3.5, 1.5))
+    assert ENVELOPE.rates(27.5) == pytest.approx((1.25, 2.5))
+    assert ENVELOPE.rates(15.0) == pytest.approx((4.0, 1.0))
+    assert ENVELOPE.rates(30.0) == (0.0, 3.0) == ENVELOPE.rates(40.0)
+
+
+def test_envelope_bounds_the_rates_and_the_configured_limits_still_cap():
+    """With an envelope the limits are min(configured, Va sin(gamma_max), margin x envelope):
+    at 22.5 m/s and margin 0.9 the sink is 0.9 x 1.5 = 1.35 m/s (not 2.35 by the angle) and the
+    climb 2.35 by the angle (0.9 x 3.5 = 3.15 is more); a configured 1.0 m/s sink still caps."""
+    by_angle = 22.5 * math.sin(math.radians(6.0))
+    ref = AltitudeReference(1000.0, config=LongitudinalConfig(envelope=ENVELOPE, envelope_margin=0.9))
+    assert ref.limits(22.5) == pytest.approx((by_angle, 1.35))
+    capped = AltitudeReference(1000.0, config=LongitudinalConfig(
+        max_sink_rate=1.0, envelope=ENVELOPE, envelope_margin=0.9))
+    assert capped.limits(22.5) == pytest.approx((by_angle, 1.0))
+    assert AltitudeReference(1000.0).limits(22.5) == pytest.approx((by_angle, by_angle))
+
+
+def test_mission_guidance_descends_at_the_envelope_rate_of_the_commanded_airspeed():
+    """The descent from 1100 m in a mission at 25 m/s follows the envelope at the commanded
+    airspeed, not the measured one: passed a measured 30 m/s (idle sink 3 m/s there), the
+    reference still sinks at no more than 0.9 x 2.0 = 1.8 m/s, and reaches it."""
+    mission = load_mission(MISSIONS / "default.waypoints")
+    plan = plan_mission(mission, Pose(0.0, 0.0, 0.0), 25.0)
+    cfg = GuidanceConfig(longitudinal=LongitudinalConfig(envelope=ENVELOPE, envelope_margin=0.9))
+    guide = MissionGuidance(plan, 1100.0, cfg)
+    rates = [guide.update(0.05, (0.0, 0.0), (25.0, 0.0), 30.0, (0.0, 0.0)).climb_rate
+             for _ in range(400)]
+    assert min(rates) == pytest.approx(-1.8, abs=1e-9)
 
 
 def test_replan_mid_flight_continues_from_the_aircraft():

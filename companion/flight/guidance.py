@@ -153,12 +153,55 @@ class LateralGuidance:
 
 
 @dataclass(frozen=True)
+class ClimbEnvelope:
+    """What the aircraft can climb and sink at constant true airspeed: the steady, straight,
+    wings-level climb rate (m/s, up positive) at idle (negative: the idle glide's sink) and at
+    full throttle over ``airspeed`` (m/s, increasing). From the linear-model file's
+    ``climb_performance`` record (:meth:`from_model`; ``mpflight linearize`` finds it with
+    JSBSim trims at fixed throttle); the companion knows the aircraft through that file only."""
+    airspeed: tuple[float, ...]
+    idle_climb_rate: tuple[float, ...]
+    full_throttle_climb_rate: tuple[float, ...]
+
+    @classmethod
+    def from_model(cls, model) -> "ClimbEnvelope | None":
+        """The envelope of a ``contract.linear_model.LinearModel`` (None if it has no record)."""
+        rec = model.climb_performance()
+        if rec is None:
+            return None
+        return cls(tuple(rec["airspeed"]), tuple(rec["idle_climb_rate"]),
+                   tuple(rec["full_throttle_climb_rate"]))
+
+    def rates(self, airspeed: float) -> tuple[float, float]:
+        """(full-throttle climb rate, idle sink rate) in m/s at ``airspeed`` (m/s), linearly
+        interpolated, the table's end values beyond its ends; each at least 0."""
+        v = self.airspeed
+        if airspeed <= v[0] or len(v) == 1:
+            i, f = 0, 0.0
+        elif airspeed >= v[-1]:
+            i, f = len(v) - 2, 1.0
+        else:
+            i = next(k for k in range(len(v) - 1) if airspeed < v[k + 1])
+            f = (airspeed - v[i]) / (v[i + 1] - v[i])
+        j = min(i + 1, len(v) - 1)
+        climb = self.full_throttle_climb_rate[i] * (1 - f) + self.full_throttle_climb_rate[j] * f
+        idle = self.idle_climb_rate[i] * (1 - f) + self.idle_climb_rate[j] * f
+        return max(climb, 0.0), max(-idle, 0.0)
+
+
+@dataclass(frozen=True)
 class LongitudinalConfig:
-    """Climb/sink rate limits (m/s), flight-path angle limit (rad) and vertical acceleration (m/s^2)."""
+    """Climb/sink rate limits (m/s), flight-path angle limit (rad), vertical acceleration
+    (m/s^2); with an ``envelope``, the climb and sink rates are also held to ``envelope_margin``
+    times the aircraft's full-throttle climb and idle sink at the commanded airspeed (0.9:
+    1.44 m/s of sink at 23 m/s, where the throttle is near 0.65, so the autopilot keeps
+    throttle to take off and the idle end still sinks faster; docs/flightstack.md)."""
     max_climb_rate: float = 2.5
     max_sink_rate: float = 2.5
     max_flight_path_angle: float = math.radians(6.0)
     max_vertical_accel: float = 0.5
+    envelope: ClimbEnvelope | None = None
+    envelope_margin: float = 0.9
 
 
 @dataclass
@@ -174,9 +217,17 @@ class AltitudeReference:
     config: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
     def limits(self, airspeed: float) -> tuple[float, float]:
-        """(climb, sink) rate limits in m/s at ``airspeed``, both positive."""
-        by_angle = airspeed * math.sin(self.config.max_flight_path_angle)
-        return min(self.config.max_climb_rate, by_angle), min(self.config.max_sink_rate, by_angle)
+        """(climb, sink) rate limits in m/s at ``airspeed`` (m/s, the commanded one), both
+        positive: the configured rates, Va sin(gamma_max), and with an envelope the margin
+        times what the aircraft climbs at full throttle and sinks at idle at that airspeed
+        (a steeper descent than the idle glide's can only be flown by gaining airspeed)."""
+        cfg = self.config
+        by_angle = airspeed * math.sin(cfg.max_flight_path_angle)
+        up, down = min(cfg.max_climb_rate, by_angle), min(cfg.max_sink_rate, by_angle)
+        if cfg.envelope is not None:
+            climb, sink = cfg.envelope.rates(airspeed)
+            up, down = min(up, cfg.envelope_margin * climb), min(down, cfg.envelope_margin * sink)
+        return up, down
 
     def update(self, target: float, dt: float, airspeed: float) -> tuple[float, float]:
         """Advance by ``dt`` s towards ``target``; returns (altitude, climb rate) references."""
@@ -266,5 +317,5 @@ class MissionGuidance:
             self._leg += 1
         leg = self.plan.legs[self._leg]
         va = airspeed_reference(leg, lat.course, wind, self.config.speed)
-        alt, climb = self.altitude_ref.update(leg.altitude, dt, airspeed)
+        alt, climb = self.altitude_ref.update(leg.altitude, dt, va)
         return GuidanceOutput(lat, alt, climb, va, leg, tuple(reached))
