@@ -18,6 +18,8 @@ central finite differences of f(x, u, w): the body accelerations come from JSBSi
 state with the propeller settled (so the thrust is quasi-steady and the alpha-dot terms are
 solved consistently), the Euler-angle and altitude rates from the rigid-body kinematics.
 Ad, Bd, Gd are the zero-order-hold discretisation (inputs and wind held over a step dt).
+The file's ``meta.climb_performance`` records the steady climb rates at idle and full throttle
+over airspeed (``sim_bridge.trim.climb_performance``): guidance's climb and sink limits.
 """
 from __future__ import annotations
 

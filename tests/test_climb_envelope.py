@@ -11,6 +11,7 @@ descents the record now bounds, no longer gains airspeed on them.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -53,6 +54,24 @@ def test_shipped_record_is_what_the_trims_give(shipped):
         i = rec["airspeed"].index(v)
         for key in ("idle_climb_rate", "full_throttle_climb_rate"):
             assert abs(fresh[key][k] - rec[key][i]) < 1e-9, (v, key)
+
+
+def test_a_bad_or_missing_record(shipped):
+    """No record: no envelope (guidance keeps its fixed limits); a malformed one is refused
+    naming ``meta.climb_performance``."""
+    from companion.flight.guidance import ClimbEnvelope
+    from contract.linear_model import LinearModelError
+    bare = copy.copy(shipped)
+    bare.meta = {}
+    assert bare.climb_performance() is None and ClimbEnvelope.from_model(bare) is None
+    rec = shipped.climb_performance()
+    for bad in ({**rec, "airspeed": rec["airspeed"][::-1]},
+                {**rec, "idle_climb_rate": rec["idle_climb_rate"][:-1]},
+                {k: v for k, v in rec.items() if k != "full_throttle_climb_rate"},
+                {**rec, "idle_climb_rate": [math.nan] * len(rec["airspeed"])}):
+        bare.meta = {"climb_performance": bad}
+        with pytest.raises(LinearModelError, match="meta.climb_performance"):
+            bare.climb_performance()
 
 
 def _fly_at_throttle(fdm, tp, throttle: float, seconds: float = 120.0):

@@ -139,14 +139,16 @@ def test_a_frame_with_impossible_sensor_values_is_still_answered_once(mission):
 def test_the_wind_estimator_gets_the_attitude_rates_and_gates_roll_manoeuvres(mission):
     """ATTITUDE's rollspeed reaches the wind estimator, so fixes taken while the aircraft rolls
     into the default mission's turns (faster than gate_roll_rate = 0.1 rad/s) are gated, as in
-    the estimator study (docs/wind.md); a few, not most of them."""
+    the estimator study (docs/wind.md); a few, not most of them: at most a quarter (measured
+    101 of 499 fixes; 100 of 500 before the descents followed the idle glide, when the bound,
+    a fifth, sat on the measured value)."""
     sc, fdm, enc, link = bridge_for(mission, seed=2, wind_speed=6.0, wind_from=270.0)
     wind = make_wind_source("mhe")
     core = started_core(mission, wind=wind)
     run_frames(core, fdm, enc, link, 120 * 120)
     diag = wind.estimator.diagnostics
     assert all(math.isfinite(v) for v in core.meas.attitude_rates)
-    assert 1 <= diag.gated <= 0.2 * diag.steps, (diag.gated, diag.steps)
+    assert 1 <= diag.gated <= 0.25 * diag.steps, (diag.gated, diag.steps)
     wind_ned, _, _ = wind.estimate()
     assert abs(wind_ned[1] - 6.0) < 0.5 and abs(wind_ned[0]) < 0.5     # still the 6 m/s westerly
 

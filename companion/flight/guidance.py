@@ -14,9 +14,11 @@ angles in radians, headings and courses from north clockwise, bank positive righ
   (``wind_correction``); the bank reference is tan(phi) = a / (g cos(chi - psi)), clipped to the
   bank limit, and the yaw-rate reference of that coordinated turn is g tan(phi) / Va.
 - Longitudinal (11.2.1): the altitude of the leg being flown is approached along a reference with
-  bounded climb and sink rates (also bounded by a flight-path angle: Va sin(gamma_max)) and bounded
-  vertical acceleration, so the step between waypoint altitudes becomes a flyable climb or descent;
-  outputs the altitude and climb-rate references.
+  bounded climb and sink rates (also bounded by a flight-path angle, Va sin(gamma_max), and by
+  a margin times what the aircraft climbs at full throttle and sinks at idle at the commanded
+  airspeed: :class:`ClimbEnvelope`) and bounded vertical acceleration, so the step between
+  waypoint altitudes becomes a flyable climb or descent; outputs the altitude and climb-rate
+  references.
 - Speed (11.2.3): DO_CHANGE_SPEED type 0 holds airspeed; type 1 holds groundspeed along the current
   course, converted to the airspeed that gives it in the current wind (``airspeed_for_groundspeed``),
   clipped to the airspeed envelope.
@@ -230,7 +232,8 @@ class AltitudeReference:
         return up, down
 
     def update(self, target: float, dt: float, airspeed: float) -> tuple[float, float]:
-        """Advance by ``dt`` s towards ``target``; returns (altitude, climb rate) references."""
+        """Advance by ``dt`` s towards ``target``, the rate limits taken at ``airspeed`` (m/s,
+        the commanded one: :meth:`limits`); returns (altitude, climb rate) references."""
         up, down = self.limits(airspeed)
         a = self.config.max_vertical_accel
         err = target - self.altitude
