@@ -18,6 +18,8 @@ central finite differences of f(x, u, w): the body accelerations come from JSBSi
 state with the propeller settled (so the thrust is quasi-steady and the alpha-dot terms are
 solved consistently), the Euler-angle and altitude rates from the rigid-body kinematics.
 Ad, Bd, Gd are the zero-order-hold discretisation (inputs and wind held over a step dt).
+The file's ``meta.climb_performance`` records the steady climb rates at idle and full throttle
+over airspeed (``sim_bridge.trim.climb_performance``): guidance's climb and sink limits.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_bridge.fdm import DEFLECTION_MAX_RAD, AerosondeFDM, AirState, aircraft_hash, body_to_ned
-from sim_bridge.trim import TrimPoint, air_velocity_body, evaluate, trim
+from sim_bridge.trim import TrimPoint, air_velocity_body, climb_performance, evaluate, trim
 
 STATES = ("u", "w", "q", "theta", "h", "v", "p", "r", "phi", "psi")
 INPUTS = ("delta_e", "delta_a", "delta_r", "delta_t")
@@ -152,6 +154,7 @@ def linear_model(tp: TrimPoint, dt: float = 0.05, fdm: AerosondeFDM | None = Non
                  "u - wind_u, v - wind_v, w - wind_w; wind is the velocity the air moves with.",
         "fdm_dt": fdm.dt,
         "modes": [m.to_dict() for m in modes(A)],
+        "climb_performance": climb_performance(tp.altitude, fdm),
     }
     return LinearModel(states=list(STATES), inputs=list(INPUTS), disturbances=list(DISTURBANCES),
                        outputs=list(STATES), A=A, B=B, G=G, C=np.eye(len(STATES)),
