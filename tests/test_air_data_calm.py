@@ -15,6 +15,7 @@ steady pitch rate as the nose rising and lacks the lift the bank takes. The turn
 | wind-estimate path (before the air data) | 0.39 / 1.29 | 0.76 |
 | air data (before this change) | 0.51 / 1.73 | 0.78 |
 | air data and turn trim | 0.40 / 1.15 | 0.93 |
+| and guidance's climb envelope (descents the idle glide can fly) | 0.30 / 0.94 | 0.027 |
 | bound | <= 0.42 / < 1.4 | (test_fly: < 2) |
 """
 from __future__ import annotations
