@@ -49,11 +49,11 @@ REPLAN_WEAKER_MPS = 3.0
 
 
 @functools.lru_cache(maxsize=None)
-def model_climb_envelope(path: str | None = None) -> ClimbEnvelope | None:
-    """The climb envelope of the linear-model file at ``path`` (default: the shipped model the
-    autopilot flies), read once per process; None if the file has no climb-performance record."""
+def model_climb_envelope() -> ClimbEnvelope | None:
+    """The climb envelope of the shipped linear-model file (the model the autopilot flies),
+    read once per process; None if the file has no climb-performance record."""
     from contract.linear_model import SHIPPED_MODEL, LinearModel
-    return ClimbEnvelope.from_model(LinearModel.load(path or SHIPPED_MODEL))
+    return ClimbEnvelope.from_model(LinearModel.load(SHIPPED_MODEL))
 
 
 @dataclass(frozen=True)

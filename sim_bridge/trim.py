@@ -157,13 +157,13 @@ def steady_climb(airspeed: float, throttle: float, tp: TrimPoint,
 
 
 #: airspeeds (m/s) of the climb-performance table: the model's validity starts at 15 m/s
-CLIMB_TABLE_AIRSPEEDS = tuple(float(v) for v in range(15, 36))
+CLIMB_TABLE_AIRSPEEDS = tuple(float(v) for v in range(22, 36))
 
 
 def climb_performance(altitude: float, fdm: AerosondeFDM,
                       airspeeds=CLIMB_TABLE_AIRSPEEDS) -> dict:
     """The steady climb rates at idle and at full throttle (``steady_climb``) at ``altitude``
-    over ``airspeeds``, keeping the airspeeds where both converge (below about 21 m/s the
+    over ``airspeeds``, keeping the airspeeds where both converge (below 22 m/s the
     elevator cannot hold the angle of attack): the record the linear-model file carries as
     ``meta["climb_performance"]`` (``contract.linear_model``), from which guidance limits its
     climb and sink rates. Each airspeed starts from its level trim."""

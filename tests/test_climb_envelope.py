@@ -6,7 +6,7 @@ airspeed at idle and at full throttle (``meta["climb_performance"]``, from JSBSi
 throttle: ``sim_bridge.trim.steady_climb``). Checked here: the shipped file holds what the trims
 give; a JSBSim flight at idle (and at full throttle) holding 23 m/s with the elevator sinks
 (climbs) at the recorded rate; the linear model alone could not have said so (its throttle
-response, right near trim, is ten times too steep at idle); and the calm default flight, whose
+response, right near trim, is six times too steep at idle); and the calm default flight, whose
 descents the record now bounds, no longer gains airspeed on them.
 """
 from __future__ import annotations

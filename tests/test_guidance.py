@@ -180,6 +180,36 @@ def test_envelope_bounds_the_rates_and_the_configured_limits_still_cap():
     assert AltitudeReference(1000.0).limits(22.5) == pytest.approx((by_angle, by_angle))
 
 
+def test_a_lowered_rate_limit_is_braked_to_at_the_acceleration_limit():
+    """A new commanded airspeed lowers the climb limit mid-climb (ENVELOPE: 0.9 x 3.5 at
+    22.5 m/s, the floor 0.5 at 30 m/s): the climb rate brakes to it at 0.5 m/s^2, never
+    faster (it was cut in one 50 ms step, 2.3 -> 0.5 m/s), and the target is still reached."""
+    cfg = LongitudinalConfig(max_climb_rate=2.5, max_flight_path_angle=math.radians(10.0),
+                             envelope=ENVELOPE, envelope_margin=0.9)
+    ref, dt, rates = AltitudeReference(1000.0, config=cfg), 0.05, []
+    for k in range(8000):
+        rates.append(ref.update(1200.0, dt, 22.5 if k < 200 else 30.0)[1])
+    rates = np.array(rates)
+    assert rates[199] == pytest.approx(2.5)
+    assert np.abs(np.diff(rates)).max() <= 0.5 * dt + 1e-12
+    assert rates[200:].max() <= 2.5 and np.allclose(rates[281:400], 0.5)
+    assert ref.altitude == 1200.0
+
+
+def test_the_climb_limit_has_a_floor_where_full_throttle_cannot_climb():
+    """At 30 m/s and beyond ENVELOPE climbs nothing at full throttle; the limit is then
+    min_climb_rate (0.5 m/s: a higher leg is still climbed, trading airspeed), and no more than
+    the configured rate."""
+    ref = AltitudeReference(1000.0, config=LongitudinalConfig(envelope=ENVELOPE))
+    assert ref.limits(30.0)[0] == pytest.approx(0.5) == ref.limits(40.0)[0]
+    slow = AltitudeReference(1000.0, config=LongitudinalConfig(
+        max_climb_rate=0.2, envelope=ENVELOPE))
+    assert slow.limits(30.0)[0] == pytest.approx(0.2)
+    for _ in range(4000):
+        ref.update(1050.0, 0.05, 35.0)
+    assert ref.altitude == 1050.0
+
+
 def test_mission_guidance_descends_at_the_envelope_rate_of_the_commanded_airspeed():
     """The descent from 1100 m in a mission at 25 m/s follows the envelope at the commanded
     airspeed, not the measured one: passed a measured 30 m/s (idle sink 3 m/s there), the

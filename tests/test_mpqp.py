@@ -486,6 +486,56 @@ def test_row_by_row_facet_lps_give_the_same_partition(monkeypatch):
         assert np.array_equal(a.K, b.K) and np.array_equal(a.E, b.E)
 
 
+def _nine_parameter_mpqp(seed: int) -> Problem:
+    """A strictly convex mp-QP with 9 parameters (above QHULL_MAX_DIM: facets by LPs, as the
+    longitudinal autopilot's), 3 variables, 6 constraints, the unit box."""
+    rng = np.random.default_rng(seed)
+    d, n, m = 9, 3, 6
+    M = rng.normal(size=(n, n))
+    return Problem(Q=M @ M.T + n * np.eye(n), H=rng.normal(size=(n, d)), c=rng.normal(size=n),
+                   A=rng.normal(size=(m, n)), b=rng.uniform(0.5, 1.5, m),
+                   F=0.5 * rng.normal(size=(m, d)), A_t=np.vstack([np.eye(d), -np.eye(d)]),
+                   b_t=np.ones(2 * d))
+
+
+def _same_partition(a, b) -> None:
+    assert [r.active for r in a.regions] == [r.active for r in b.regions]
+    for ra, rb in zip(a.regions, b.regions):
+        assert np.array_equal(ra.K, rb.K) and np.array_equal(ra.k, rb.k)
+        assert np.array_equal(ra.E, rb.E) and np.array_equal(ra.f, rb.f)
+
+
+def test_nine_parameter_facets_by_one_lp_or_row_by_row_give_the_same_partition(monkeypatch):
+    """At d = 9 (no Qhull) the joint facet LP and the row-by-row LPs find the same regions, in
+    the same order, with the same laws (37 regions here)."""
+    import companion.theory.mpqp as mpqp_module
+    problem = _nine_parameter_mpqp(1)
+    joint = solve(problem)
+    monkeypatch.setattr(mpqp_module, "_facet_balls", lambda E, f, cap: None)
+    one_by_one = solve(problem)
+    assert len(joint.regions) == len(one_by_one.regions) > 20
+    _same_partition(joint, one_by_one)
+
+
+@pytest.mark.slow
+def test_the_longitudinal_autopilot_builds_the_same_by_one_lp_or_row_by_row(monkeypatch):
+    """The 9-parameter longitudinal axis (141 regions): the same regions, order and laws both
+    ways; only region centres may differ (elongated regions: another point of the same optimal
+    face), and here they do, so the case the joint LP changes is exercised (about 10 s)."""
+    import companion.theory.mpqp as mpqp_module
+    from companion.flight.autopilot import DEFAULT_MODEL, AutopilotConfig, longitudinal_mpc
+    from contract.linear_model import LinearModel
+    cfg = AutopilotConfig()
+    problem = longitudinal_mpc(LinearModel.load(DEFAULT_MODEL), cfg).to_mpqp()
+    joint = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
+    monkeypatch.setattr(mpqp_module, "_facet_balls", lambda E, f, cap: None)
+    one_by_one = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
+    assert len(joint.regions) == len(one_by_one.regions) == 141
+    _same_partition(joint, one_by_one)
+    assert max(np.abs(a.center - b.center).max()
+               for a, b in zip(joint.regions, one_by_one.regions)) > 1e-6
+
+
 def test_saved_tree_is_loaded_not_rebuilt(tmp_path, di_solutions, monkeypatch):
     from companion.theory.point_location import HyperplaneTree
     _, sol = di_solutions[(10, 10)]

@@ -76,13 +76,14 @@ import numpy as np
 from companion.flight.air_data import AirData
 from companion.flight.steady_turn import SteadyTurn
 from companion.flight.state import STATE_NAMES
+from contract.linear_model import SHIPPED_MODEL
 
 GRAVITY = 9.80665
 #: bump when the controller layout, or what a build stores, changes in a way the mp-QP problem
 #: hash would not show (2: the facet LPs solved as one give other, equally valid, region centres,
 #: which place the walk's facet neighbours; a rebuild keeps every machine on the same build)
 LAYOUT_VERSION = 2
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "contract" / "data" / "aerosonde_23ms_1000m.json"
+DEFAULT_MODEL = SHIPPED_MODEL
 
 LON_STATES = ("u", "w", "q", "theta", "h")
 LON_INPUTS = ("delta_e", "delta_t")

@@ -25,6 +25,7 @@ angles in radians, headings and courses from north clockwise, bank positive righ
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -156,9 +157,11 @@ class LateralGuidance:
 
 @dataclass(frozen=True)
 class ClimbEnvelope:
-    """What the aircraft can climb and sink at constant true airspeed: the steady, straight,
-    wings-level climb rate (m/s, up positive) at idle (negative: the idle glide's sink) and at
-    full throttle over ``airspeed`` (m/s, increasing). From the linear-model file's
+    """The aircraft's climb rates at constant true airspeed: the steady, straight, wings-level
+    climb rate (m/s, up positive) at throttle 0 (negative: the idle glide's sink) and at full
+    throttle over ``airspeed`` (m/s, increasing). The idle glide is not the steepest descent
+    the model can fly (its motor brakes the propeller: 2.36 m/s of sink at throttle 0.3 against
+    1.60 at 0, at 23 m/s), but the one a throttle law monotonic in thrust can count on. From the linear-model file's
     ``climb_performance`` record (:meth:`from_model`; ``mpflight linearize`` finds it with
     JSBSim trims at fixed throttle); the companion knows the aircraft through that file only."""
     airspeed: tuple[float, ...]
@@ -183,7 +186,7 @@ class ClimbEnvelope:
         elif airspeed >= v[-1]:
             i, f = len(v) - 2, 1.0
         else:
-            i = next(k for k in range(len(v) - 1) if airspeed < v[k + 1])
+            i = bisect.bisect_right(v, airspeed) - 1
             f = (airspeed - v[i]) / (v[i + 1] - v[i])
         j = min(i + 1, len(v) - 1)
         climb = self.full_throttle_climb_rate[i] * (1 - f) + self.full_throttle_climb_rate[j] * f
@@ -197,13 +200,16 @@ class LongitudinalConfig:
     (m/s^2); with an ``envelope``, the climb and sink rates are also held to ``envelope_margin``
     times the aircraft's full-throttle climb and idle sink at the commanded airspeed (0.9:
     1.44 m/s of sink at 23 m/s, where the throttle is near 0.65, so the autopilot keeps
-    throttle to take off and the idle end still sinks faster; docs/flightstack.md)."""
+    throttle to take off and the idle end still sinks faster; docs/flightstack.md), the climb
+    limit never below ``min_climb_rate`` (at 30 m/s and more the envelope's climb is 0.3 m/s or
+    nothing: a higher leg is still climbed to, trading some airspeed, as TECS does)."""
     max_climb_rate: float = 2.5
     max_sink_rate: float = 2.5
     max_flight_path_angle: float = math.radians(6.0)
     max_vertical_accel: float = 0.5
     envelope: ClimbEnvelope | None = None
     envelope_margin: float = 0.9
+    min_climb_rate: float = 0.5
 
 
 @dataclass
@@ -212,7 +218,9 @@ class AltitudeReference:
 
     The climb rate approaches sign(e) min(rate limit, sqrt(2 a |e|)) (e: target minus reference)
     at most ``a`` per second, so the reference starts and stops climbing smoothly and arrives
-    without overshoot; both limits hold at every step.
+    without overshoot. The acceleration limit holds at every step; so does the rate limit,
+    except that a rate above a limit just lowered (a new commanded airspeed) brakes to it at
+    ``a`` instead of being cut in one step.
     """
     altitude: float
     climb_rate: float = 0.0
@@ -222,13 +230,15 @@ class AltitudeReference:
         """(climb, sink) rate limits in m/s at ``airspeed`` (m/s, the commanded one), both
         positive: the configured rates, Va sin(gamma_max), and with an envelope the margin
         times what the aircraft climbs at full throttle and sinks at idle at that airspeed
-        (a steeper descent than the idle glide's can only be flown by gaining airspeed)."""
+        (a steeper descent than the idle glide's is flown by gaining airspeed), the climb limit
+        not below ``min_climb_rate`` (nor above the others)."""
         cfg = self.config
         by_angle = airspeed * math.sin(cfg.max_flight_path_angle)
         up, down = min(cfg.max_climb_rate, by_angle), min(cfg.max_sink_rate, by_angle)
         if cfg.envelope is not None:
             climb, sink = cfg.envelope.rates(airspeed)
-            up, down = min(up, cfg.envelope_margin * climb), min(down, cfg.envelope_margin * sink)
+            up = min(up, max(cfg.envelope_margin * climb, cfg.min_climb_rate))
+            down = min(down, cfg.envelope_margin * sink)
         return up, down
 
     def update(self, target: float, dt: float, airspeed: float) -> tuple[float, float]:
@@ -241,7 +251,7 @@ class AltitudeReference:
         brake = math.sqrt(2.0 * a * abs(err) + (a * dt / 2) ** 2) - a * dt / 2
         desired = math.copysign(min(brake, up if err > 0 else down), err)
         step = max(-a * dt, min(a * dt, desired - self.climb_rate))
-        rate = max(-down, min(up, self.climb_rate + step))
+        rate = self.climb_rate + step      # desired is within the limits: no cut needed
         new_alt = self.altitude + rate * dt
         if (target - new_alt) * err <= 0:  # arrives within this step: stop on the target,
             new_alt = target  # and brake the rate within the acceleration limit
