@@ -4,8 +4,13 @@ Run (each step reads what the previous one wrote under ``--out``, default
 ``/tmp/lon-horizon``; the cells' controllers are cached under ``--out``/cache)::
 
     PYTHONPATH=. python benchmarks/lon_horizon.py build            # every cell of the grid
-    PYTHONPATH=. python benchmarks/lon_horizon.py fly --cells 4x1,8x2,12x2
-    PYTHONPATH=. python benchmarks/lon_horizon.py time --cells 4x1,8x2,12x2
+    PYTHONPATH=. python benchmarks/lon_horizon.py fly --cells 4x1,8x1,4x2,12x1,16x1
+    PYTHONPATH=. python benchmarks/lon_horizon.py time --cells 4x1,8x1,4x2,12x1,16x1
+    PYTHONPATH=. python benchmarks/lon_horizon.py gains --cells 4x1,4x2,8x1,12x1,16x1
+
+(``fly`` needs the cells built, ``time`` the 4x1 cell's calm s1 and windy s7 flights; the
+results of docs/autopilot.md, "Horizon and move blocking", took about 15 min of building, of
+which 10 in the five cells stopped at 120 s, and 7 min of flights.)
 
 A cell ``NxNu`` is ``AutopilotConfig(lon_N=N, lon_Nu=Nu)``, all else the default. Move
 blocking is what ``companion/theory/mpc.py`` defines: the first Nu moves free, then the last
@@ -30,6 +35,8 @@ the last region, the table scan when the walk finds none) on the closed-loop par
 the 4x1 cell's calm and windy seed 7 logs, every cell on the same sequence, the cells
 alternating over ``--rounds`` rounds; median and p99 per call (``perf_counter``) and CPU
 seconds per round (``process_time``), and the share of parameters outside the law.
+
+``gains``: the cells' unconstrained laws (the region at theta = 0) against the LQR gain.
 """
 from __future__ import annotations
 
@@ -338,6 +345,34 @@ def time_laws(args) -> int:
     return 0
 
 
+def gains(args) -> int:
+    """The unconstrained longitudinal law of each cell (its region at theta = 0: K's first
+    move, the u_a and theta columns) beside the LQR gain of the same (A, B, C'QC, R)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from companion.flight.autopilot import (DEFAULT_MODEL, Autopilot, AutopilotConfig,
+                                            longitudinal_mpc)
+    from companion.theory.mpc import dare
+    from contract.linear_model import LinearModel
+    out = Path(args.out)
+    mpc = longitudinal_mpc(LinearModel.load(DEFAULT_MODEL), AutopilotConfig())
+    Q = mpc.C.T @ mpc.Q @ mpc.C
+    P = dare(mpc.A, mpc.B, Q, mpc.R)
+    lqr = -np.linalg.solve(mpc.R + mpc.B.T @ P @ mpc.B, mpc.B.T @ P @ mpc.A)
+    print("| law | throttle on u_a | throttle on theta | elevator on u_a | elevator on theta |")
+    print("|---|---|---|---|---|")
+    rows = [("LQR", lqr)]
+    for cell in parse_cells(args.cells):
+        cfg = replace(AutopilotConfig(), lon_N=cell[0], lon_Nu=cell[1])
+        sol = Autopilot.load(config=cfg, cache=out / "cache", log=sys.stderr).lon.solution
+        rows.append((label(cell), sol.regions[sol.locate(np.zeros(sol.n_theta))].K[:2]))
+    for name, K in rows:
+        print(f"| {name} | {K[1, 0]:.3f} | {K[1, 3]:.3f} | {K[0, 0]:.3f} | {K[0, 3]:.3f} |")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------------
 
 def _load(path: Path) -> dict:
@@ -369,8 +404,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("time")
     p.add_argument("--cells", required=True)
     p.add_argument("--rounds", type=int, default=5)
+    p = sub.add_parser("gains")
+    p.add_argument("--cells", required=True)
     args = parser.parse_args(argv)
-    return {"build": build, "fly": fly, "time": time_laws}[args.cmd](args)
+    return {"build": build, "fly": fly, "time": time_laws, "gains": gains}[args.cmd](args)
 
 
 if __name__ == "__main__":
