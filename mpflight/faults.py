@@ -25,7 +25,8 @@ either.
 Both sockets get the receive buffer the harness's ground station uses
 (``mpflight.gcs_client.RECEIVE_BUFFER_BYTES``), so a burst while the proxy's thread stalls is
 not lost beyond the seeded faults; datagrams the kernel still drops for a full buffer are
-counted (Linux ``SO_RXQ_OVFL``) as ``kernel_dropped`` in the direction's counters, a key
+counted as ``kernel_dropped`` in the direction's counters (on Linux, the receiving socket's
+drop count, ``SO_MEMINFO``'s ``SK_MEMINFO_DROPS``, read when the counters are asked for), a key
 present only once there was such a drop.
 """
 from __future__ import annotations
@@ -42,9 +43,12 @@ DIRECTIONS = ("up", "down")
 #: then MAX_FLIPS bit positions (always drawn, so the stream position never depends on the data)
 MAX_FLIPS = 8
 DRAWS = 6 + MAX_FLIPS
-#: Linux's socket option that attaches the socket's cumulative drop count to each datagram read
-#: (``socket`` does not name it; include/uapi/asm-generic/socket.h)
-SO_RXQ_OVFL = 40
+#: Linux's socket option returning the socket's ``sk_meminfo`` (``socket`` does not name it;
+#: include/uapi/asm-generic/socket.h): SK_MEMINFO_VARS = 9 uint32, SK_MEMINFO_DROPS the last
+#: (include/uapi/linux/sock_diag.h)
+SO_MEMINFO = 55
+SK_MEMINFO_VARS = 9
+SK_MEMINFO_DROPS = 8
 
 
 @dataclass(frozen=True)
@@ -185,9 +189,7 @@ class FaultProxy:
     """
 
     def __init__(self, listen: Address, target: Address, config: FaultConfig, seed: int,
-                 config_down: FaultConfig | None = None,
-                 receive_buffer_bytes: int | None = None) -> None:
-        """``receive_buffer_bytes``: SO_RCVBUF of both sockets (default: the GCS client's)."""
+                 config_down: FaultConfig | None = None) -> None:
         import socket
 
         from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
@@ -197,13 +199,10 @@ class FaultProxy:
         self.client: Address | None = None
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._drop_counting = True
         for sock in (self.front, self.back):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF,
-                            receive_buffer_bytes or RECEIVE_BUFFER_BYTES)
-            self._count_kernel_drops(sock)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
             sock.setblocking(False)
-        self._kernel_drops = {"up": 0, "down": 0}   # the sockets' cumulative counts last seen
+        self._closed_drops: dict[str, int] | None = None    # the counts read when closed
         self.front.bind(listen)
         self.back.bind((listen[0], 0))
         self.channels = make_channels(config, seed)
@@ -216,43 +215,33 @@ class FaultProxy:
         return self.front.getsockname()
 
     def counters(self) -> dict[str, dict[str, int]]:
-        return {d: dict(c.counters) for d, c in self.channels.items()}
+        """Each direction's channel counters, with ``kernel_dropped`` when the kernel dropped
+        datagrams arriving at that direction's socket (exact up to now, also after close)."""
+        drops = self.kernel_drops()
+        out = {}
+        for d, c in self.channels.items():
+            out[d] = dict(c.counters)
+            if drops[d]:
+                out[d]["kernel_dropped"] = drops[d]
+        return out
 
-    def _count_kernel_drops(self, sock) -> None:
-        import socket
-
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-        except OSError:             # not Linux: drops go uncounted
-            self._drop_counting = False
-
-    def _note_kernel_drops(self, direction: str, ancillary: list) -> None:
-        """Count the drops the kernel reports with a datagram (a cumulative uint32 per socket;
-        it is attached once the socket has dropped one, so a drop shows with the next read)."""
-        import socket
-
-        for level, kind, payload in ancillary:
-            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(payload) >= 4:
-                total = int.from_bytes(payload[:4], sys.byteorder)
-                new = (total - self._kernel_drops[direction]) % (1 << 32)
-                self._kernel_drops[direction] = total
-                if new:
-                    self.channels[direction].counters["kernel_dropped"] += new
+    def kernel_drops(self) -> dict[str, int]:
+        """Datagrams the kernel dropped per direction (``up``: the listening socket, ``down``:
+        the one facing the target); 0 where the platform does not tell."""
+        if self._closed_drops is not None:
+            return dict(self._closed_drops)
+        return {"up": _socket_drops(self.front), "down": _socket_drops(self.back)}
 
     def _read(self, sock, direction: str, now_s: float) -> int:
-        import socket
-
-        ancillary_size = socket.CMSG_SPACE(4) if self._drop_counting else 0
         n = 0
         while True:
             try:
-                data, ancillary, _, addr = sock.recvmsg(65535, ancillary_size)
+                data, addr = sock.recvfrom(65535)
             except BlockingIOError:
                 return n
             except ConnectionResetError:
                 self.errors["icmp_errors"] += 1
                 continue
-            self._note_kernel_drops(direction, ancillary)
             if direction == "up":
                 self.client = addr
             self.channels[direction].submit(data, now_s)
@@ -296,8 +285,22 @@ class FaultProxy:
             self.step(time.monotonic() - t0)
 
     def close(self) -> None:
+        if self._closed_drops is None:
+            self._closed_drops = self.kernel_drops()
         self.front.close()
         self.back.close()
+
+
+def _socket_drops(sock) -> int:
+    """The kernel's count of datagrams dropped at ``sock`` (Linux ``SK_MEMINFO_DROPS``: full
+    receive buffer, bad checksum, ...); 0 elsewhere."""
+    import socket
+    import struct
+
+    if not sys.platform.startswith("linux"):
+        return 0
+    raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+    return struct.unpack(f"{SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS]
 
 
 SPEC_KEYS = {"drop": ("drop", 1.0), "delay_ms": ("delay_s", 1e-3), "jitter_ms": ("jitter_s", 1e-3),

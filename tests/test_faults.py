@@ -15,7 +15,7 @@ import pytest
 
 from companion.link.endpoint import UdpEndpoint
 from companion.link.wire import make_mav, pack
-from mpflight.faults import FaultConfig, FaultProxy, flip_bits, make_channels
+from mpflight.faults import FaultConfig, FaultProxy, flip_bits, make_channels, summary
 from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
 from tests.test_gcs_client import DATAGRAM_COST_BYTES, _kernel_cap
 
@@ -318,28 +318,31 @@ def test_a_burst_beyond_a_default_buffer_passes_a_clean_proxy_both_ways():
         server.close()
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_MEMINFO is Linux's")
 def test_datagrams_the_kernel_drops_for_a_full_buffer_are_counted():
-    """A proxy with the smallest buffer the kernel grants (a few KiB) takes a burst of 200: most
-    are dropped by the kernel, and the count (reported with the next datagram read, here one
-    sent after the burst) equals exactly what was sent minus what was read."""
+    """A proxy whose listening socket has the smallest buffer the kernel grants (a few KiB)
+    takes a burst of 200 and nothing after it: most are dropped by the kernel, and the count
+    equals exactly what was sent minus what was read, both right after the read and in the
+    counters (and summary) after close."""
     server = _big_socket()
-    proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED,
-                       receive_buffer_bytes=1)
+    proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED)
+    proxy.front.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
     client = _big_socket()
+    sent = 200
     try:
-        for d in _numbered(200):
+        for d in _numbered(sent):
             client.sendto(d, proxy.address)
-        proxy.step(0.0)
-        client.sendto(b"after", proxy.address)
         for _ in range(100):
-            if proxy.step(0.001):
+            if proxy.step(0.0):
                 break
         up = proxy.counters()["up"]
-        assert up["received"] < 100                       # the small buffer did overflow
-        assert up["kernel_dropped"] == 201 - up["received"]
+        assert 0 < up["received"] < 100                   # the small buffer did overflow
+        assert up["kernel_dropped"] == sent - up["received"]
+        assert "kernel_dropped" not in proxy.counters()["down"]
         assert len(_drain(server)) == up["sent"] == up["received"]
     finally:
         proxy.close()
         client.close()
         server.close()
+    assert proxy.counters()["up"]["kernel_dropped"] == sent - up["received"]
+    assert f"kernel_dropped={sent - up['received']}" in summary(proxy)
