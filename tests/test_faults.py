@@ -293,13 +293,22 @@ def _drain(sock) -> list[bytes]:
 
 def test_a_burst_beyond_a_default_buffer_passes_a_clean_proxy_both_ways():
     """The whole burst is sent before the proxy reads one (a stalled proxy thread at 60x
-    lockstep); with 0 faults every datagram must arrive, in order, each way. Fails with the
-    kernel's default receive buffer (about a tenth of the burst gets through)."""
+    lockstep); with 0 faults every datagram must arrive, in order, each way. Where
+    net.core.rmem_max is raised, fails with the kernel's default receive buffer (about a tenth
+    of the burst gets through); where it is the stock 208 KiB the burst fits a default buffer,
+    so the buffer the proxy's sockets got is asserted too."""
     n = _burst_size()
     server, client = _big_socket(), _big_socket()
     proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED)
     data = _numbered(n)
     try:
+        want = min(RECEIVE_BUFFER_BYTES, _kernel_cap())
+        for sock in (proxy.front, proxy.back):
+            got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+            if sys.platform.startswith("linux"):
+                assert got == 2 * want      # Linux reports twice the size set
+            else:
+                assert got >= want
         for d in data:
             client.sendto(d, proxy.address)
         proxy.step(0.0)
