@@ -1,7 +1,8 @@
 """Attitude: the body-to-NED rotation matrix of a unit quaternion, shared by both sides' edges.
 
-The bridge rotates its sensor models with it (``sim_bridge.sensors``) and the companion's log
-readers rotate the logged truth with it (``companion.metrics``); neither imports the other.
+The bridge's magnetometer rotates the Earth field into body axes with it
+(``sim_bridge.sensors.Magnetometer``) and the companion's log readers rotate the logged truth
+with it (``companion.metrics``); neither side imports the other.
 Quaternion ``q = (w, x, y, z)``, scalar first, as MAVLink's ``HIL_STATE_QUATERNION`` carries it.
 """
 from __future__ import annotations

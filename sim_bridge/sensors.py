@@ -26,7 +26,7 @@ import numpy as np
 from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Sensors
 
-__all__ = ["sensor_rng", "quat_to_dcm", "isa_pressure", "isa_temperature", "isa_density",
+__all__ = ["sensor_rng", "isa_pressure", "isa_temperature", "isa_density",
            "GaussMarkov", "Imu", "Magnetometer", "Barometer", "PitotSensor", "Gnss", "GnssFix",
            "Ahrs", "SensorSuite"]
 
@@ -171,16 +171,13 @@ class Magnetometer:
         self._sigma = float(cfg.mag.noise_gauss)
 
     def measure(self, quat) -> tuple[float, float, float]:
-        """m_body = R(q)^T m_ned + noise (R of :func:`quat_to_dcm`, written out: 50 Hz);
-        ``quat`` (w, x, y, z) as Python floats (an array works, slower)."""
-        w, x, y, z = quat
+        """m_body = R(q)^T m_ned + noise (R of :func:`contract.rotation.quat_to_dcm`, the
+        product summed as Python floats in a fixed order); ``quat`` (w, x, y, z)."""
         fn, fe, fd = self._field
         s = self._sigma
         nx, ny, nz = self._normals.next()
         nx, ny, nz = s * nx, s * ny, s * nz
-        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quat_to_dcm(quat).tolist()
         return (r00 * fn + r10 * fe + r20 * fd + nx, r01 * fn + r11 * fe + r21 * fd + ny,
                 r02 * fn + r12 * fe + r22 * fd + nz)
 

@@ -47,7 +47,7 @@ def air_state_errors(log: Path, skip_s: float = 5.0):
     from companion.logread import open_log
     from companion.flight.steady_turn import SteadyTurn
     from contract.linear_model import LinearModel
-    from sim_bridge.sensors import quat_to_dcm
+    from contract.rotation import quat_to_dcm
 
     model = LinearModel.load(DEFAULT_MODEL)
     trim, turn = model.trim, SteadyTurn(model)

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from contract.rotation import quat_to_dcm
 from sim_bridge.bridge import Bridge, start_vehicle, turbulence_seed
 from sim_bridge.mavlink_io import MavlinkLink
 from sim_bridge.scenario import Gust, Scenario, Turbulence, parse_scenario
-from sim_bridge.sensors import quat_to_dcm
 from sim_bridge.trim import air_velocity_body
 
 

@@ -9,9 +9,10 @@ import math
 import numpy as np
 import pytest
 
+from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import (Ahrs, Barometer, Gnss, GaussMarkov, Imu, Magnetometer, PitotSensor,
-                                SensorSuite, isa_density, isa_pressure, quat_to_dcm, sensor_rng)
+                                SensorSuite, isa_density, isa_pressure, sensor_rng)
 
 SENSORS = Scenario().sensors
 FS = 120.0
@@ -146,6 +147,24 @@ def test_mag_matches_the_rotation_matrix_for_any_attitude():
         q /= np.linalg.norm(q)
         np.testing.assert_allclose(mag.measure(q), quat_to_dcm(q).T @ SENSORS.mag.field_ned_gauss,
                                    atol=1e-12)
+
+
+def test_mag_is_bit_for_bit_the_field_rotated_by_contract_rotation():
+    """The magnetometer's R(q) is contract.rotation.quat_to_dcm's, bit for bit (the bridge's
+    sensor bytes must not change): 5000 random unit quaternions as Python floats (as the bridge
+    passes them), the same seeded noise, m_body = R^T m_ned summed in one fixed order, ==."""
+    from sim_bridge.sensors import _Normals
+    mag, normals = Magnetometer(SENSORS, seed=3), _Normals(sensor_rng(3, "mag"), 3)
+    fn, fe, fd = (float(c) for c in SENSORS.mag.field_ned_gauss)
+    sigma = float(SENSORS.mag.noise_gauss)
+    rng = np.random.default_rng(20261213)
+    for q in rng.standard_normal((5000, 4)):
+        q = tuple((q / np.linalg.norm(q)).tolist())
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quat_to_dcm(q).tolist()
+        nx, ny, nz = (sigma * v for v in normals.next())
+        assert mag.measure(q) == (r00 * fn + r10 * fe + r20 * fd + nx,
+                                  r01 * fn + r11 * fe + r21 * fd + ny,
+                                  r02 * fn + r12 * fe + r22 * fd + nz)
 
 
 def test_block_drawn_normals_are_the_per_call_draws():

@@ -192,11 +192,10 @@ def test_mpc_counts_count_each_axis_record_by_its_flags():
 # -- the truth in body axes, shared by the violations and the report's wind figure ---------------
 
 def test_one_rotation_for_both_sides():
-    """The bridge's sensors and the companion's metrics use contract.rotation's matrix, which is
-    scipy's body-to-NED matrix of the same quaternion (to 1e-12), one sample or n at once."""
+    """The bridge's magnetometer and the companion's metrics use contract.rotation's matrix,
+    which is scipy's body-to-NED matrix of the same quaternion (to 1e-12), one sample or n at
+    once (the magnetometer's use: tests/test_bridge_sensors.py)."""
     from contract.rotation import quat_to_dcm
-    from sim_bridge import sensors
-    assert sensors.quat_to_dcm is quat_to_dcm
     truth, _, _, rot = _samples(seed=6, n=50)
     q = np.array([st["q"] for _, st in truth])
     np.testing.assert_allclose(np.moveaxis(quat_to_dcm(q.T), 2, 0), rot.as_matrix(), atol=1e-12)
