@@ -424,6 +424,7 @@ class WindEstimator:
         self.system = self.model.system
         self.constraints = self.model.constraints
         self._x, self._P = self.model.initial()
+        self._zero_y = np.zeros(self.system.C.shape[0])   # for finite(y)
         self._filter: MovingHorizonEstimator | KalmanFilter | None = None
         self._restart = False
         keep = int(4 * (c.gnss_period_s + c.gnss_latency_s) * 200) + 50
@@ -590,7 +591,7 @@ class WindEstimator:
             return
         y, alpha = self.model.measurement(fix, means)
         self._t_step = fix.t_meas
-        if not np.isfinite(y).all():   # finite samples whose window means overflow: no measurement
+        if not finite(y, self._zero_y):   # finite samples, overflowing means: no measurement
             self.diagnostics.rejected += 1
             self._predict(means.inputs, "rejected")
             return
