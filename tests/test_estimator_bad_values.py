@@ -14,6 +14,7 @@ exactly and the tracking error against the clean run with a factor stated at the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -189,18 +190,31 @@ def test_constrained_mhe_recovers_after_a_nan(steady):
     assert hurt.rejected == 1
 
 
-def _fly_straight(estimator: str, airspeed_at) -> WindEstimator:
+def _fly_straight(estimator: str, airspeed_at,
+                  around_fix: Callable[[WindEstimator, Callable[[], None]], None] | None = None
+                  ) -> WindEstimator:
     """20 s of level flight heading north at 20 m/s of airspeed over the ground at (14, 6, 0)
     m/s NED: the wind (blowing towards) is (-6, 6) m/s. Attitude and airspeed at 50 Hz (sample
-    i at i * 20 ms, airspeed ``airspeed_at(i)``), fixes at 5 Hz."""
+    i at i * 20 ms, airspeed ``airspeed_at(i)``), fixes at 5 Hz. ``around_fix(est, give_fix)``,
+    if given, is called for each fix instead of giving it, and must call ``give_fix()`` once."""
     est = WindEstimator(estimator=estimator)
     for i in range(1000):
         t = i * 0.02
         est.on_airspeed(t, airspeed_at(i))
         est.on_attitude(t, 0.0, 0.0, 0.0)
         if i % 10 == 0:
-            est.on_gps(t, (14.0, 6.0, 0.0))
+            def give_fix(t: float = t) -> None:
+                est.on_gps(t, (14.0, 6.0, 0.0))
+            if around_fix is None:
+                give_fix()
+            else:
+                around_fix(est, give_fix)
     return est
+
+
+def _overflowing_airspeed(i: int) -> float:
+    """Samples 301..309 of 1e308 m/s: the window mean of the fix at sample 310 overflows."""
+    return 1e308 if 301 <= i <= 309 else 20.0
 
 
 @pytest.mark.parametrize("estimator", ["mhe", "kf"])
@@ -211,10 +225,49 @@ def test_wind_estimator_rejects_a_fix_whose_measurement_overflows(estimator):
     ends at the wind (-6, 6) m/s within 0.2 m/s as without it. (A window with a single huge sample
     would give a finite, absurd measurement: an outlier, not this test's subject.)"""
     clean = _fly_straight(estimator, lambda i: 20.0)
-    hurt = _fly_straight(estimator, lambda i: 1e308 if 301 <= i <= 309 else 20.0)
+    hurt = _fly_straight(estimator, _overflowing_airspeed)
     for est in (clean, hurt):
         assert np.all(np.isfinite(est.estimate.wind_ned))
         assert np.all(np.isfinite(est.estimate.cov_ned))
         assert np.abs(est.estimate.wind_ned[:2] - (-6.0, 6.0)).max() < 0.2, est.estimate.wind_ned
     assert clean.diagnostics.rejected == 0 and hurt.diagnostics.rejected == 1   # one fix
     assert hurt.diagnostics.steps + hurt.diagnostics.rejected == clean.diagnostics.steps
+
+
+def _spy_on_steps(monkeypatch) -> list[bool]:
+    """Record, for every filter step taken, whether its y was finite."""
+    seen: list[bool] = []
+    for cls in (KalmanFilter, MovingHorizonEstimator):
+        def step(self, y, *args, _orig=cls.step, **kw):
+            seen.append(bool(np.isfinite(y).all()))
+            return _orig(self, y, *args, **kw)
+        monkeypatch.setattr(cls, "step", step)
+    return seen
+
+
+@pytest.mark.parametrize("estimator", ["mhe", "kf"])
+def test_a_non_finite_fix_leaves_the_filter_untouched_and_is_predicted_through(
+        estimator, monkeypatch):
+    """The overflowing fix of the test above is checked before any filter sees it: no filter
+    step is ever given a non-finite y, the filter object is not touched by that fix (not
+    created, restarted or stepped), and the estimate it leaves is the prediction through it,
+    x+ = A x, P+ = A P A' + G Q G' (eq. 3.4 without the correction; the triangle model has no
+    inputs). States equal to 1e-12 (the same operations: bitwise in practice)."""
+    seen = _spy_on_steps(monkeypatch)
+    bad_fixes = []
+
+    def check(est: WindEstimator, give_fix: Callable[[], None]) -> None:
+        s, rejected, filt, x, P, steps = (est.system, est.diagnostics.rejected, est._filter,
+                                          est._x.copy(), est._P.copy(), len(seen))
+        give_fix()
+        if est.diagnostics.rejected > rejected:
+            bad_fixes.append(est.estimate.t_s)
+            assert est._filter is filt and len(seen) == steps      # no filter call
+            assert est.estimate.status == "predicted" and est.estimate.method == "rejected"
+            np.testing.assert_allclose(est._x, s.A @ x, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(est._P, s.A @ P @ s.A.T + s.G @ s.Q @ s.G.T,
+                                       rtol=0, atol=1e-12)
+
+    est = _fly_straight(estimator, _overflowing_airspeed, check)
+    assert len(bad_fixes) == 1 and est.diagnostics.rejected == 1
+    assert len(seen) == est.diagnostics.steps > 90 and all(seen)
