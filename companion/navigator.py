@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from companion.flight.dubins import Pose, replan_needed
 from companion.flight.geo import LocalFrame
 from companion.flight.guidance import (ClimbEnvelope, GuidanceConfig, GuidanceOutput,
                                        LateralConfig, LongitudinalConfig, MissionGuidance,
-                                       SpeedConfig, airspeed_for_groundspeed)
+                                       SpeedConfig)
 from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedSetting,
                                       plan_mission, replan)
 from companion.link.commands import set_home_or_here
@@ -227,20 +227,12 @@ class Navigator:
         if self._request is not None:
             self._plan(nav, wind)
         g = self.guidance
-        out = g.update(dt, (nav.north, nav.east), (nav.vn, nav.ve), nav.airspeed, wind)
+        out = g.update(dt, (nav.north, nav.east), (nav.vn, nav.ve), nav.airspeed, wind,
+                       self.speed_override)
         if self._request is None and self._kind == "mission":
             self._leg = out.leg
             self._progress(out)
-        if self.speed_override is not None:
-            out = replace(out, airspeed=self._override_airspeed(out, wind))
         return out
-
-    def _override_airspeed(self, out: GuidanceOutput, wind: tuple[float, float]) -> float:
-        s = self.speed_override
-        va = s.speed if s.kind == AIRSPEED else airspeed_for_groundspeed(s.speed,
-                                                                          out.lateral.course, wind)
-        cfg = self.guidance.config.speed
-        return max(cfg.min_airspeed, min(cfg.max_airspeed, va))
 
     def _configs(self) -> tuple[PlannerConfig, GuidanceConfig]:
         bank = self.params.si("BANK_LIMIT_DEG")

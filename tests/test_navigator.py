@@ -74,3 +74,19 @@ def test_the_navigator_replans_when_its_wind_estimate_changes_beyond_its_thresho
     assert (nav.guidance.plan is not plan) is replans
     nav.update(0.02, state, new)
     assert nav.replans == int(replans)
+
+
+def test_a_gcs_speed_change_sets_the_airspeed_the_climb_limits_are_taken_at():
+    """DO_CHANGE_SPEED from a GCS (``change_speed``) gives the commanded airspeed, and guidance's
+    climb and sink limits are those of that airspeed, not of the leg's own (23 m/s): the
+    altitude reference's limits at the output airspeed are the ones it flew by (it was applied
+    after guidance, so the limits stayed the leg's)."""
+    nav, state = _flying_navigator((0.0, 0.0))
+    assert nav.change_speed(0, 28.0) == mavlink2.MAV_RESULT_ACCEPTED
+    ref = nav.guidance.altitude_ref
+    seen = []
+    real_limits = ref.limits
+    ref.limits = lambda va: seen.append(va) or real_limits(va)
+    out = nav.update(0.02, state, (0.0, 0.0))
+    assert out.airspeed == 28.0 and seen == [28.0]
+    assert real_limits(28.0) != real_limits(23.0)      # the envelope differs there

@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion.flight.dubins import G, TWO_PI, Path, cross_track_of, wrap_pi
-from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan
+from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan, SpeedSetting
 
 PI = math.pi
 
@@ -271,13 +271,13 @@ class SpeedConfig:
     max_airspeed: float = 32.0
 
 
-def airspeed_reference(leg: Leg, course: float, wind: tuple[float, float],
+def airspeed_reference(speed: SpeedSetting, course: float, wind: tuple[float, float],
                        config: SpeedConfig = SpeedConfig()) -> float:
-    """Airspeed (m/s) to fly on ``leg``: its airspeed, or the airspeed that holds its groundspeed
-    along ``course`` in ``wind``; clipped to the envelope."""
-    va = leg.speed.speed
-    if leg.speed.kind == GROUNDSPEED:
-        va = airspeed_for_groundspeed(leg.speed.speed, course, wind)
+    """Airspeed (m/s) to fly for the hold ``speed``: its airspeed, or the airspeed that holds its
+    groundspeed along ``course`` in ``wind``; clipped to the envelope."""
+    va = speed.speed
+    if speed.kind == GROUNDSPEED:
+        va = airspeed_for_groundspeed(speed.speed, course, wind)
     return max(config.min_airspeed, min(config.max_airspeed, va))
 
 
@@ -321,14 +321,17 @@ class MissionGuidance:
         self._leg = 0
 
     def update(self, dt: float, position: tuple[float, float], ground_velocity: tuple[float, float],
-               airspeed: float, wind: tuple[float, float]) -> GuidanceOutput:
-        """One guidance step of ``dt`` s (see the module docstring for frames)."""
+               airspeed: float, wind: tuple[float, float],
+               speed: SpeedSetting | None = None) -> GuidanceOutput:
+        """One guidance step of ``dt`` s (see the module docstring for frames). ``speed``: a
+        hold that replaces the legs' own (a GCS's DO_CHANGE_SPEED); the climb and sink limits
+        are taken at the airspeed it gives."""
         lat = self.lateral.update(position, ground_velocity, airspeed, wind)
         reached = []
         while self._leg < len(self.plan.legs) - 1 and lat.s >= self.plan.legs[self._leg].s_end:
             reached.append(self.plan.legs[self._leg].item_index)
             self._leg += 1
         leg = self.plan.legs[self._leg]
-        va = airspeed_reference(leg, lat.course, wind, self.config.speed)
+        va = airspeed_reference(speed or leg.speed, lat.course, wind, self.config.speed)
         alt, climb = self.altitude_ref.update(leg.altitude, dt, va)
         return GuidanceOutput(lat, alt, climb, va, leg, tuple(reached))
