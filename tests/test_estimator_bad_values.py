@@ -25,6 +25,10 @@ from companion.theory.mhe import MovingHorizonEstimator
 from estimation_cases import (batch_estimate, example_31, example_31_constraints, random_system,
                               simulate)
 
+#: these tests feed infinities on purpose: kalman.finite's 0 * inf in its dot product makes
+#: numpy note "invalid value" (documented there as expected and harmless)
+pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in dot:RuntimeWarning")
+
 SEED = 4711
 BAD = [math.nan, math.inf, -math.inf]
 REL_TOL = 1e-8
