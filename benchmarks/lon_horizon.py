@@ -107,7 +107,7 @@ def build_one(n: int, nu: int, cache: str) -> None:
     info = ap.info
     print(json.dumps({"regions": info.regions["lon"], "solve_s": info.seconds["lon"],
                       "cpu_s": time.process_time() - cpu0, "coverage": info.coverage["lon"],
-                      "key": info.key}))
+                      "key": info.key, "folder": str(info.folder)}))
 
 
 SOLVED = re.compile(r"lon: (\d+) regions in ([\d.]+) s")
@@ -124,7 +124,7 @@ def build(args) -> int:
             results[label(cell)] = build_cell(cell, cache, args.timeout)
         row = results[label(cell)]
         if "walk_s" not in row and not row.get("runaway"):
-            row["walk_s"] = walk_time(cell, cache, args.timeout)
+            row["walk_s"] = walk_time(row["folder"], args.timeout)
         _save(out / "build.json", results)
         print(label(cell), row, flush=True)
     print_build(results)
@@ -150,32 +150,23 @@ def build_cell(cell: tuple[int, int], cache: Path, timeout: float) -> dict:
     return row
 
 
-def walk_time(cell: tuple[int, int], cache: Path, timeout: float) -> float | None:
-    """Seconds to load the cell's cached lon law and build its region walk (what every
-    companion start pays, ``Axis``), in a child; None when it runs beyond ``timeout``."""
+def walk_time(folder: str, timeout: float) -> float | None:
+    """Seconds to load the lon law cached in ``folder`` (a build's) and build its region walk
+    (what every companion start pays, ``Axis``), in a child; None beyond ``timeout``."""
     try:
-        done = subprocess.run([sys.executable, __file__, "_walk_one", str(cell[0]), str(cell[1]),
-                               str(cache)], capture_output=True, text=True, timeout=timeout,
-                              check=True)
+        done = subprocess.run([sys.executable, __file__, "_walk_one", folder],
+                              capture_output=True, text=True, timeout=timeout, check=True)
     except subprocess.TimeoutExpired:
         return None
     return float(done.stdout.strip().splitlines()[-1])
 
 
-def walk_one(n: int, nu: int, cache: str) -> None:
-    """Child process: print the seconds of ``Solution.load`` + ``.walk`` of cell (n, nu)."""
-    from dataclasses import replace
-
-    from companion.flight.autopilot import (DEFAULT_MODEL, AutopilotConfig, cache_key,
-                                            lateral_mpc, longitudinal_mpc)
+def walk_one(folder: str) -> None:
+    """Child process: print the seconds of ``Solution.load`` + ``.walk`` of the lon law in
+    ``folder``."""
     from companion.theory.mpqp import Solution
-    from contract.linear_model import LinearModel
-    cfg = replace(AutopilotConfig(), lon_N=n, lon_Nu=nu)
-    model = LinearModel.load(DEFAULT_MODEL)
-    problems = [longitudinal_mpc(model, cfg).to_mpqp(), lateral_mpc(model, cfg).to_mpqp()]
-    folder = Path(cache) / f"autopilot-{cache_key(model, cfg, problems)[:20]}"
     t0 = time.perf_counter()
-    _ = Solution.load(folder / "lon.npz").walk
+    _ = Solution.load(Path(folder) / "lon.npz").walk
     print(time.perf_counter() - t0)
 
 
@@ -354,16 +345,15 @@ def gains(args) -> int:
 
     from companion.flight.autopilot import (DEFAULT_MODEL, Autopilot, AutopilotConfig,
                                             longitudinal_mpc)
-    from companion.theory.mpc import dare
+    from companion.theory.tube import lqr
     from contract.linear_model import LinearModel
     out = Path(args.out)
     mpc = longitudinal_mpc(LinearModel.load(DEFAULT_MODEL), AutopilotConfig())
     Q = mpc.C.T @ mpc.Q @ mpc.C
-    P = dare(mpc.A, mpc.B, Q, mpc.R)
-    lqr = -np.linalg.solve(mpc.R + mpc.B.T @ P @ mpc.B, mpc.B.T @ P @ mpc.A)
+    lqr_gain, _ = lqr(mpc.A, mpc.B, Q, mpc.R)
     print("| law | throttle on u_a | throttle on theta | elevator on u_a | elevator on theta |")
     print("|---|---|---|---|---|")
-    rows = [("LQR", lqr)]
+    rows = [("LQR", lqr_gain)]
     for cell in parse_cells(args.cells):
         cfg = replace(AutopilotConfig(), lon_N=cell[0], lon_Nu=cell[1])
         sol = Autopilot.load(config=cfg, cache=out / "cache", log=sys.stderr).lon.solution
@@ -389,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         build_one(int(argv[1]), int(argv[2]), argv[3])
         return 0
     if argv and argv[0] == "_walk_one":
-        walk_one(int(argv[1]), int(argv[2]), argv[3])
+        walk_one(argv[1])
         return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="/tmp/lon-horizon")

@@ -299,7 +299,10 @@ def _socket_drops(sock) -> int:
 
     if not sys.platform.startswith("linux"):
         return 0
-    raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+    except OSError:         # a kernel without SO_MEMINFO (before 4.6, some sandboxes)
+        return 0
     return struct.unpack(f"{SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS]
 
 

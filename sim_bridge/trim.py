@@ -156,7 +156,7 @@ def steady_climb(airspeed: float, throttle: float, tp: TrimPoint,
     return float(airspeed * math.sin(sol.x[2])), res < TOLERANCE
 
 
-#: airspeeds (m/s) of the climb-performance table: the model's validity starts at 15 m/s
+#: airspeeds (m/s) of the climb-performance table: below 22 m/s the trims do not converge
 CLIMB_TABLE_AIRSPEEDS = tuple(float(v) for v in range(22, 36))
 
 

@@ -150,9 +150,10 @@ def test_mag_matches_the_rotation_matrix_for_any_attitude():
 
 
 def test_mag_is_bit_for_bit_the_field_rotated_by_contract_rotation():
-    """The magnetometer's R(q) is contract.rotation.quat_to_dcm's, bit for bit (the bridge's
-    sensor bytes must not change): 5000 random unit quaternions as Python floats (as the bridge
-    passes them), the same seeded noise, m_body = R^T m_ned summed in one fixed order, ==."""
+    """The magnetometer's readings are bit for bit those of the matrix it wrote out before it
+    used contract.rotation.quat_to_dcm (the bridge's sensor bytes must not change), that
+    formula frozen here: 5000 random unit quaternions as Python floats (as the bridge passes
+    them), the same seeded noise, m_body = R^T m_ned summed in one fixed order, ==."""
     from sim_bridge.sensors import _Normals
     mag, normals = Magnetometer(SENSORS, seed=3), _Normals(sensor_rng(3, "mag"), 3)
     fn, fe, fd = (float(c) for c in SENSORS.mag.field_ned_gauss)
@@ -160,7 +161,10 @@ def test_mag_is_bit_for_bit_the_field_rotated_by_contract_rotation():
     rng = np.random.default_rng(20261213)
     for q in rng.standard_normal((5000, 4)):
         q = tuple((q / np.linalg.norm(q)).tolist())
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quat_to_dcm(q).tolist()
+        w, x, y, z = q
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
         nx, ny, nz = (sigma * v for v in normals.next())
         assert mag.measure(q) == (r00 * fn + r10 * fe + r20 * fd + nx,
                                   r01 * fn + r11 * fe + r21 * fd + ny,

@@ -473,19 +473,6 @@ def test_facet_balls_are_the_row_by_row_lps():
     assert checked > 200 and redundant > 20
 
 
-def test_row_by_row_facet_lps_give_the_same_partition(monkeypatch):
-    """When the joint LP reports no optimum, the rows are solved one by one: the same regions."""
-    import companion.theory.mpqp as mpqp_module
-    monkeypatch.setattr(mpqp_module, "QHULL_MAX_DIM", 1)
-    joint = solve(double_integrator(10, 5))
-    monkeypatch.setattr(mpqp_module, "_facet_balls", lambda E, f, cap: None)
-    one_by_one = solve(double_integrator(10, 5))
-    assert len(one_by_one.regions) == len(joint.regions) == 43
-    assert [r.active for r in one_by_one.regions] == [r.active for r in joint.regions]
-    for a, b in zip(one_by_one.regions, joint.regions):
-        assert np.array_equal(a.K, b.K) and np.array_equal(a.E, b.E)
-
-
 def _nine_parameter_mpqp(seed: int) -> Problem:
     """A strictly convex mp-QP with 9 parameters (above QHULL_MAX_DIM: facets by LPs, as the
     longitudinal autopilot's), 3 variables, 6 constraints, the unit box."""
@@ -506,8 +493,9 @@ def _same_partition(a, b) -> None:
 
 
 def test_nine_parameter_facets_by_one_lp_or_row_by_row_give_the_same_partition(monkeypatch):
-    """At d = 9 (no Qhull) the joint facet LP and the row-by-row LPs find the same regions, in
-    the same order, with the same laws (37 regions here)."""
+    """At d = 9 (no Qhull) the joint facet LP and the row-by-row LPs (what ``_facets_lp`` falls
+    back to when HiGHS reports no optimum) find the same regions, in the same order, with the
+    same laws (37 regions here)."""
     import companion.theory.mpqp as mpqp_module
     problem = _nine_parameter_mpqp(1)
     joint = solve(problem)

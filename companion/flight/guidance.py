@@ -332,6 +332,6 @@ class MissionGuidance:
             reached.append(self.plan.legs[self._leg].item_index)
             self._leg += 1
         leg = self.plan.legs[self._leg]
-        va = airspeed_reference(speed or leg.speed, lat.course, wind, self.config.speed)
+        va = airspeed_reference(leg.speed if speed is None else speed, lat.course, wind, self.config.speed)
         alt, climb = self.altitude_ref.update(leg.altitude, dt, va)
         return GuidanceOutput(lat, alt, climb, va, leg, tuple(reached))
