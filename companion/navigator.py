@@ -27,10 +27,9 @@ from dataclasses import dataclass
 from companion.flight.dubins import Pose, replan_needed
 from companion.flight.geo import LocalFrame
 from companion.flight.guidance import (ClimbEnvelope, GuidanceConfig, GuidanceOutput,
-                                       LateralConfig, LongitudinalConfig, MissionGuidance,
-                                       SpeedConfig)
-from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedSetting,
-                                      plan_mission, replan)
+                                       LateralConfig, LongitudinalConfig, MissionGuidance)
+from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedConfig,
+                                      SpeedSetting, plan_mission, replan)
 from companion.link.commands import set_home_or_here
 from companion.link.params import Registry
 from companion.link.vehicle import Home, Mode, Vehicle
@@ -236,12 +235,12 @@ class Navigator:
 
     def _configs(self) -> tuple[PlannerConfig, GuidanceConfig]:
         bank = self.params.si("BANK_LIMIT_DEG")
+        speed = SpeedConfig(self.params.get("AIRSPEED_MIN"), self.params.get("AIRSPEED_MAX"))
         planner = PlannerConfig(bank_limit=max(bank - PLANNER_BANK_MARGIN, math.radians(5.0)),
-                                loiter_radius=self.params.get("LOITER_RADIUS"))
+                                loiter_radius=self.params.get("LOITER_RADIUS"), speed=speed)
         guidance = GuidanceConfig(lateral=LateralConfig(bank_limit=bank),
                                   longitudinal=LongitudinalConfig(envelope=self.climb_envelope),
-                                  speed=SpeedConfig(self.params.get("AIRSPEED_MIN"),
-                                                    self.params.get("AIRSPEED_MAX")))
+                                  speed=speed)
         return planner, guidance
 
     def _plan(self, nav: NavState, wind: tuple[float, float]) -> None:

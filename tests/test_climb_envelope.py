@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from contract.linear_model import SHIPPED_MODEL, LinearModel
+from tests.fly_helpers import ROOT, fly
 
 AIRSPEED = 23.0
 
@@ -161,3 +162,41 @@ def test_calm_default_flight_holds_its_airspeed_on_the_descents(calm_flight):
     assert s["completed"] is True and s["waypoints_reached"] == s["waypoints_total"]
     assert s["airspeed_rms_mps"] < 0.2
     assert s["altitude_rms_m"] <= 0.42
+
+
+def test_the_airspeed_floor_is_the_slowest_airspeed_the_aircraft_holds(shipped):
+    """The default airspeed floor (``SpeedConfig``, the parameter AIRSPEED_MIN) is the slowest
+    airspeed of the shipped climb record, 22 m/s, where JSBSim's level trim still leaves the
+    elevator a margin (measured -0.78 / -0.82 of full up at 1000 / 1305 m); at 20 m/s it does not
+    trim at all (the elevator at full up, residual 0.3 / 0.46 m/s^2). The floor was 18 m/s: the
+    shipped jump_speed mission's 20 m/s sank the aircraft by 270 m."""
+    from companion.flight.planner import SpeedConfig
+    from companion.link.params import default_params
+    from sim_bridge.fdm import AerosondeFDM
+    from sim_bridge.trim import trim
+    floor = SpeedConfig().min_airspeed
+    assert floor == shipped.climb_performance()["airspeed"][0] == 22.0
+    assert next(p for p in default_params() if p.name == "AIRSPEED_MIN").default == floor
+    fdm = AerosondeFDM()
+    for altitude in (1000.0, 1305.0):
+        held, slow = trim(floor, altitude, fdm=fdm), trim(20.0, altitude, fdm=fdm)
+        assert held.converged and held.controls[1] > -0.9, (altitude, held.controls)
+        assert not slow.converged and slow.controls[1] <= -0.999, (altitude, slow.controls)
+
+
+def test_a_mission_at_the_floor_holds_its_altitude(tmp_path):
+    """The shipped jump_speed mission (22 m/s, then 25 m/s over ground, which in 8 m/s of wind
+    asks for 17 m/s of airspeed downwind: the floor binds) flown by ``mpflight fly`` in lockstep:
+    completed, every item reached, no infeasible step, altitude within 5 m of the guidance's
+    reference at every sample (measured 2.7 m max, 0.46 m RMS; with the old 18 m/s floor 11.2 m,
+    and with the mission's old 20 m/s 432 m)."""
+    run = fly(tmp_path, "floor", "--wind", "8@300", "--seed", "6",
+              mission=ROOT / "missions" / "jump_speed.waypoints")
+    s = run.summary
+    assert s is not None and run.returncode == 0, run.stderr[-3000:]
+    print(f"\njump_speed, 8@300: altitude RMS {s['altitude_rms_m']:.3f} m, max "
+          f"{s['altitude_max_m']:.2f} m, airspeed RMS {s['airspeed_rms_mps']:.3f} m/s, "
+          f"{s['mpc_fallbacks']} fallbacks of {s['mpc_steps']}")
+    assert s["completed"] is True and s["waypoints_reached"] == s["waypoints_total"]
+    assert s["mpc_infeasible"] == 0
+    assert s["altitude_max_m"] <= 5.0 and s["altitude_rms_m"] <= 1.0

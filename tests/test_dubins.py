@@ -10,8 +10,9 @@ from companion.flight.dubins import (G, WORDS, Arc, Line, Path, Pose, dubins_can
                                      dubins_length, dubins_shortest, dubins_word, min_turn_radius,
                                      replan_needed, wrap_pi)
 from companion.flight.mission_files import load_mission
-from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedSetting,
-                                      flight_sequence, plan_mission, replan)
+from companion.flight.planner import (AIRSPEED, GROUNDSPEED, PlannerConfig, SpeedConfig,
+                                      SpeedSetting, flight_sequence, leg_radius, plan_mission,
+                                      replan)
 from companion.mission import NAV_LOITER_TURNS, NAV_WAYPOINT
 
 MISSIONS = FsPath(__file__).resolve().parents[1] / "missions"
@@ -248,7 +249,7 @@ def test_sequence_unrolls_jumps_and_applies_speed_changes():
     mission = load_mission(MISSIONS / "jump_speed.waypoints")
     seq = flight_sequence(mission, cruise=SpeedSetting(AIRSPEED, 23.0))
     assert [i for i, _ in seq] == [1, 2, 3, 1, 2, 3, 6, 7]
-    assert seq[0][1] == SpeedSetting(AIRSPEED, 20.0)
+    assert seq[0][1] == SpeedSetting(AIRSPEED, 22.0)
     assert seq[-1][1] == SpeedSetting(GROUNDSPEED, 25.0)
     assert [i for i, _ in flight_sequence(mission, start_index=5)] == [6, 7]
 
@@ -275,6 +276,21 @@ def test_plan_from_a_mid_mission_start():
     assert plan.path.point(0.0) == pytest.approx((700.0, 300.0))
 
 
+def test_legs_are_planned_at_the_speed_guidance_flies():
+    """A speed below the envelope's floor (AIRSPEED_MIN) is flown at the floor, so its turns are
+    planned there: an airspeed leg at the clipped airspeed, a groundspeed leg at no less than the
+    floor (downwind the floor makes the aircraft faster over ground than commanded); a speed
+    inside the envelope is planned as commanded."""
+    config = PlannerConfig(speed=SpeedConfig(22.0, 30.0))
+    bank, w = config.bank_limit, 8.0
+    for speed, planned in [(SpeedSetting(AIRSPEED, 18.0), 22.0), (SpeedSetting(AIRSPEED, 34.0), 30.0),
+                           (SpeedSetting(AIRSPEED, 25.0), 25.0),
+                           (SpeedSetting(GROUNDSPEED, 15.0), 22.0),
+                           (SpeedSetting(GROUNDSPEED, 27.0), 27.0)]:
+        assert leg_radius(speed, w, config) == pytest.approx(min_turn_radius(planned, w, bank), rel=1e-12)
+    assert min_turn_radius(22.0, w, bank) > 1.2 * min_turn_radius(18.0, w, bank)
+
+
 def test_replan_keeps_the_jump_counts_and_the_current_item():
     """A replan in the second lap of the DO_JUMP loop flies the rest once, not the loop again."""
     mission = load_mission(MISSIONS / "jump_speed.waypoints")
@@ -285,7 +301,7 @@ def test_replan_keeps_the_jump_counts_and_the_current_item():
     new = replan(plan, mission, pose, s, (0.0, 10.0))
     assert [lg.item_index for lg in new.legs] == [2, 3, 6, 7, 7]
     assert new.path.point(0.0) == pytest.approx(pose.ne)
-    assert new.legs[0].radius == pytest.approx(min_turn_radius(20.0, 10.0, PlannerConfig().bank_limit))
+    assert new.legs[0].radius == pytest.approx(min_turn_radius(22.0, 10.0, PlannerConfig().bank_limit))
     assert new.wind == (0.0, 10.0)
     hold_s = plan.legs[-1].s_start + 50.0
     held = replan(plan, mission, plan.path.pose(hold_s), hold_s, (0.0, 10.0))

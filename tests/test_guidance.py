@@ -17,7 +17,7 @@ from companion.flight.guidance import (AltitudeReference, ClimbEnvelope, Guidanc
                                        LateralGuidance, LongitudinalConfig, MissionGuidance,
                                        airspeed_for_groundspeed, wind_correction)
 from companion.flight.mission_files import load_mission
-from companion.flight.planner import GROUNDSPEED, plan_mission
+from companion.flight.planner import GROUNDSPEED, SpeedConfig, plan_mission
 from companion.mission import POSITION_COMMANDS
 
 MISSIONS = FsPath(__file__).resolve().parents[1] / "missions"
@@ -25,10 +25,10 @@ G = 9.80665
 SEED = 11  # the random draws below: np.random.default_rng(SEED)
 
 
-def _fly(mission, wind, va=23.0, dt=0.05, t_max=900.0):
+def _fly(mission, wind, va=23.0, dt=0.05, t_max=900.0, config=GuidanceConfig()):
     """Fly ``mission`` from over home heading north; returns the plan, the log and the events."""
     plan = plan_mission(mission, Pose(0.0, 0.0, 0.0), va, wind)
-    guide = MissionGuidance(plan, mission.altitude_amsl(mission.items[0]))
+    guide = MissionGuidance(plan, mission.altitude_amsl(mission.items[0]), config)
     n = e = phi = 0.0
     psi = wind_correction(0.0, va, wind).heading
     log, reached, t = [], [], 0.0
@@ -86,10 +86,12 @@ def test_altitude_references_respect_the_climb_limit_over_the_mission():
 
 
 def test_groundspeed_hold_in_wind():
-    """25 m/s over ground in 6 m/s of wind needs 19..31 m/s airspeed, inside the 18..32 envelope
-    (at 10 m/s the upwind RTL leg would need 35 m/s and the airspeed clip would bind)."""
+    """25 m/s over ground in 6 m/s of wind needs 19..31 m/s airspeed: the law is tested inside an
+    18..32 envelope, so that the clip never binds (the aircraft's 22..30, ``SpeedConfig``, would
+    bind on both sides; at 10 m/s the upwind RTL leg would need 35 m/s)."""
     mission = load_mission(MISSIONS / "jump_speed.waypoints")
-    _, log, reached = _fly(mission, (0.0, 6.0))
+    wide = GuidanceConfig(speed=SpeedConfig(18.0, 32.0))
+    _, log, reached = _fly(mission, (0.0, 6.0), config=wide)
     assert [i for i, *_ in reached] == [1, 2, 3, 1, 2, 3, 6, 7]
     gs_legs = log[:, 9].astype(bool)
     t_start = log[gs_legs, 0][0]

@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion.flight.dubins import G, TWO_PI, Path, cross_track_of, wrap_pi
-from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan, SpeedSetting
+from companion.flight.planner import GROUNDSPEED, Leg, MissionPlan, SpeedConfig, SpeedSetting
 
 PI = math.pi
 
@@ -264,13 +264,6 @@ class AltitudeReference:
 # speed
 
 
-@dataclass(frozen=True)
-class SpeedConfig:
-    """Airspeed envelope (m/s) for the airspeed reference."""
-    min_airspeed: float = 18.0
-    max_airspeed: float = 32.0
-
-
 def airspeed_reference(speed: SpeedSetting, course: float, wind: tuple[float, float],
                        config: SpeedConfig = SpeedConfig()) -> float:
     """Airspeed (m/s) to fly for the hold ``speed``: its airspeed, or the airspeed that holds its
@@ -278,7 +271,7 @@ def airspeed_reference(speed: SpeedSetting, course: float, wind: tuple[float, fl
     va = speed.speed
     if speed.kind == GROUNDSPEED:
         va = airspeed_for_groundspeed(speed.speed, course, wind)
-    return max(config.min_airspeed, min(config.max_airspeed, va))
+    return config.clip(va)
 
 
 # ---------------------------------------------------------------------------------------------

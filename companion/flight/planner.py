@@ -44,12 +44,29 @@ class SpeedSetting:
 
 
 @dataclass(frozen=True)
+class SpeedConfig:
+    """The airspeed envelope (m/s, true airspeed) guidance commands and the planner plans turns
+    at (the parameters AIRSPEED_MIN and AIRSPEED_MAX). The default floor, 22 m/s, is the slowest
+    airspeed of the shipped model's climb-performance record (``sim_bridge.trim``): below about
+    21 m/s the Aerosonde's elevator cannot hold steady level flight (at 20 m/s and 1000 m the
+    trim needs more than full up elevator), so a slower command would sink the aircraft."""
+    min_airspeed: float = 22.0
+    max_airspeed: float = 30.0
+
+    def clip(self, airspeed: float) -> float:
+        """``airspeed`` (m/s) limited to the envelope."""
+        return max(self.min_airspeed, min(self.max_airspeed, airspeed))
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """Planner tunables: bank limit for planning (rad; keep it below the guidance's so that it has
-    bank left to correct errors), loiter radius (m) where an item gives none, and for RTL/holds."""
+    bank left to correct errors), loiter radius (m) where an item gives none, and for RTL/holds;
+    the airspeed envelope guidance flies the legs' speeds in (turns are planned at those)."""
     bank_limit: float = math.radians(25.0)
     loiter_radius: float = 150.0
     g: float = G
+    speed: SpeedConfig = SpeedConfig()
 
 
 @dataclass(frozen=True)
@@ -128,8 +145,14 @@ def flight_sequence(mission: Mission, start_index: int = 0, cruise: SpeedSetting
 
 
 def leg_radius(speed: SpeedSetting, wind_speed: float, config: PlannerConfig) -> float:
-    """Minimum turn radius (m) of a leg flown at ``speed`` in wind of ``wind_speed`` m/s."""
-    return min_turn_radius(speed.speed, wind_speed, config.bank_limit, config.g)
+    """Minimum turn radius (m) of a leg flown at ``speed`` in wind of ``wind_speed`` m/s, at the
+    speed guidance will fly: an airspeed within ``config.speed``'s envelope; a groundspeed of at
+    least the envelope's floor (where the floor binds, downwind, the aircraft flies faster over
+    ground than commanded)."""
+    envelope = config.speed
+    v = envelope.clip(speed.speed) if speed.kind == AIRSPEED else \
+        max(speed.speed, envelope.min_airspeed)
+    return min_turn_radius(v, wind_speed, config.bank_limit, config.g)
 
 
 def _direction(a: tuple[float, float], b: tuple[float, float]) -> float | None:

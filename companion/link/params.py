@@ -23,6 +23,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
+from companion.flight.planner import SpeedConfig
 from companion.link.wire import Message, Peer, mavlink2, statustext
 
 M = mavlink2
@@ -73,14 +74,18 @@ class Param:
 
 
 DEG = math.pi / 180.0
+#: the airspeed envelope's defaults (the aircraft's: ``SpeedConfig``)
+SPEED = SpeedConfig()
 
 
 def default_params() -> list[Param]:
     """The tunables a user changes in flight (defaults for the Aerosonde, thesis ch. 11)."""
     return [
         Param("AIRSPEED_CRUISE", REAL32, 23.0, 15.0, 35.0, "m/s", "cruise airspeed"),
-        Param("AIRSPEED_MIN", REAL32, 18.0, 15.0, 30.0, "m/s", "lowest commanded airspeed"),
-        Param("AIRSPEED_MAX", REAL32, 30.0, 18.0, 50.0, "m/s", "highest commanded airspeed"),
+        Param("AIRSPEED_MIN", REAL32, SPEED.min_airspeed, 15.0, 30.0, "m/s",
+              "lowest commanded airspeed"),
+        Param("AIRSPEED_MAX", REAL32, SPEED.max_airspeed, 18.0, 50.0, "m/s",
+              "highest commanded airspeed"),
         Param("BANK_LIMIT_DEG", REAL32, 30.0, 5.0, 45.0, "deg",
               "bank angle limit (sets the Dubins turn radius)", DEG),
         Param("PITCH_LIMIT_DEG", REAL32, 15.0, 5.0, 30.0, "deg", "pitch angle limit", DEG),
