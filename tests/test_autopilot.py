@@ -599,3 +599,18 @@ def test_axis_input_offset_is_added_before_the_clip_and_held_as_flown(autopilot)
     held = ax.solve([math.nan] * ax.mpc.n_theta, [0.01, 0.01])
     assert held[2] and held[0] == clipped[0]
     ax.reset()
+
+
+def test_the_airspeed_envelope_is_inside_the_explicit_box():
+    """Every airspeed guidance may command (``SpeedConfig``: AIRSPEED_MIN..AIRSPEED_MAX, 22..30
+    m/s) is a setpoint r_u = V cos(alpha) - u_trim inside the longitudinal law's box for every
+    alpha in the soft limits [alpha_min, alpha_max] (r_u is not clamped: outside, the online twin
+    decides). The box was [-3, 5] m/s: 28 m/s and up fell back, 690 steps of the jump_speed
+    mission in 8@300 (tests/test_climb_envelope.py)."""
+    from companion.flight.planner import SpeedConfig
+    cfg, envelope = AutopilotConfig(), SpeedConfig()
+    t_u = LinearModel.load(DEFAULT_MODEL).trim["u"]
+    lo, hi = cfg.lon_ru_box
+    cos_lo = min(math.cos(cfg.alpha_min), math.cos(cfg.alpha_max))
+    assert envelope.max_airspeed * 1.0 - t_u < hi - 0.1
+    assert envelope.min_airspeed * cos_lo - t_u > lo + 0.1

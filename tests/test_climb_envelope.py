@@ -200,3 +200,6 @@ def test_a_mission_at_the_floor_holds_its_altitude(tmp_path):
     assert s["completed"] is True and s["waypoints_reached"] == s["waypoints_total"]
     assert s["mpc_infeasible"] == 0
     assert s["altitude_max_m"] <= 5.0 and s["altitude_rms_m"] <= 1.0
+    # the upwind groundspeed legs ask for up to 30 m/s: inside the explicit law's box since it
+    # covers AIRSPEED_MAX (0 fallbacks measured; 690 of 10038 steps with the old box)
+    assert s["mpc_fallbacks"] <= 0.01 * s["mpc_steps"]

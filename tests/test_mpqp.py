@@ -507,7 +507,7 @@ def test_nine_parameter_facets_by_one_lp_or_row_by_row_give_the_same_partition(m
 
 @pytest.mark.slow
 def test_the_longitudinal_autopilot_builds_the_same_by_one_lp_or_row_by_row(monkeypatch):
-    """The 9-parameter longitudinal axis (141 regions): the same regions, order and laws both
+    """The 9-parameter longitudinal axis (151 regions): the same regions, order and laws both
     ways; only region centres may differ (elongated regions: another point of the same optimal
     face), and here they do, so the case the joint LP changes is exercised (about 10 s)."""
     import companion.theory.mpqp as mpqp_module
@@ -518,7 +518,7 @@ def test_the_longitudinal_autopilot_builds_the_same_by_one_lp_or_row_by_row(monk
     joint = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
     monkeypatch.setattr(mpqp_module, "_facet_balls", lambda E, f, cap: None)
     one_by_one = solve(problem, coverage_samples=cfg.coverage_samples, seed=cfg.seed)
-    assert len(joint.regions) == len(one_by_one.regions) == 141
+    assert len(joint.regions) == len(one_by_one.regions) == 151
     _same_partition(joint, one_by_one)
     assert max(np.abs(a.center - b.center).max()
                for a, b in zip(joint.regions, one_by_one.regions)) > 1e-6

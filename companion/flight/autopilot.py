@@ -133,7 +133,7 @@ class AutopilotConfig:
     deflection_max: float = math.radians(25)
     lon_box: tuple = ((-5.0, 15.0), (-5.0, 3.0), 0.6, 0.35, 10.0, 4.0, 30.0)
     lon_s_box: float = 3.0
-    lon_ru_box: tuple = (-3.0, 5.0)
+    lon_ru_box: tuple = (-2.0, 7.5)
     lat_box: tuple = (3.0, 2.5, 0.8, 0.8, 0.6)
     heading_gain: float = 0.4        #: k_psi, 1/s (heading setpoints only)
     #: conditional integration (anti-windup): each integrator runs only while its error
