@@ -156,13 +156,13 @@ def test_what_if_other_estimator_changes_the_wind_estimate_and_compares_from_the
 def test_set_parameter_reaches_the_setpoints_and_bad_ones_are_refused(flights, tmp_path):
     from companion.logread import open_log
     log = flights["mhe"].log
-    out = tmp_path / "slow.mcap"
-    p = mpflight("replay", str(log), "-o", str(out), "--set", "AIRSPEED_CRUISE=20")
+    out = tmp_path / "fast.mcap"
+    p = mpflight("replay", str(log), "-o", str(out), "--set", "AIRSPEED_CRUISE=25")
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "what-if replay: AIRSPEED_CRUISE=20.0" in p.stdout
+    assert "what-if replay: AIRSPEED_CRUISE=25.0" in p.stdout
     old = {round(s["airspeed_mps"], 6) for _, s in open_log(log).json_messages("/guidance/setpoint")}
     new = {round(s["airspeed_mps"], 6) for _, s in open_log(out).json_messages("/guidance/setpoint")}
-    assert old == {23.0} and new == {20.0}
+    assert old == {23.0} and new == {25.0}
     bad = mpflight("replay", str(log), "-o", str(out), "--set", "NO_SUCH_PARAM=1")
     assert bad.returncode == 2 and "NO_SUCH_PARAM: no such parameter" in bad.stderr
     bad = mpflight("replay", str(log), "-o", str(out), "--set", "AIRSPEED_CRUISE=99")
