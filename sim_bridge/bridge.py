@@ -100,6 +100,13 @@ def configure_turbulence(exec_: Any, turbulence: Turbulence, seed: int) -> None:
     exec_["atmosphere/turbulence/milspec/severity"] = index
 
 
+#: JSBSim's MIL-F-8785C turbulence (FGWinds, turb-type 3, on the altitude above sea level): the
+#: low-altitude model, its intensity from the wind at 20 ft, below 1000 ft; a blend up to 2000
+#: ft; above it the medium/high-altitude model, whose intensity is the severity's alone
+#: (isotropic sigma from the probability-of-exceedance table, scale length 1750 ft). m.
+HIGH_ALTITUDE_TURBULENCE_M = 2000 * _FT
+
+
 def start_vehicle(scenario: Scenario) -> tuple[Any, Any]:
     """Trim at the scenario's airspeed, altitude, heading and steady wind, start the FDM there
     (turbulence configured); returns (fdm, trim point). Raises BridgeError if trim fails."""
@@ -118,7 +125,21 @@ def start_vehicle(scenario: Scenario) -> tuple[Any, Any]:
     fdm = AerosondeFDM(dt=dt)
     start_trimmed(fdm, tp, st.lat_deg, st.lon_deg)
     configure_turbulence(fdm.exec, scenario.wind.turbulence, scenario.seed)
+    _warn_unused_wind_at_20ft(scenario.wind.turbulence, st.alt_m)
     return fdm, tp
+
+
+def _warn_unused_wind_at_20ft(turbulence: Turbulence, alt_m: float) -> None:
+    """A given ``wind_at_20ft_mps`` changes nothing at a start above
+    ``HIGH_ALTITUDE_TURBULENCE_M``: say so, naming the key (a flight that descends below it
+    would use it)."""
+    if (turbulence.severity != "none" and turbulence.wind_at_20ft_mps >= 0.0
+            and alt_m > HIGH_ALTITUDE_TURBULENCE_M):
+        log.warning(f"wind.turbulence.wind_at_20ft_mps = {turbulence.wind_at_20ft_mps:g} has no "
+                    f"effect at the start altitude {alt_m:.0f} m: above "
+                    f"{HIGH_ALTITUDE_TURBULENCE_M:.0f} m (2000 ft) above sea level JSBSim's "
+                    f"MIL-F-8785C model takes the turbulence intensity from the severity alone "
+                    f"(docs/bridge.md)")
 
 
 class Bridge:

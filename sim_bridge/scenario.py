@@ -85,7 +85,8 @@ class Gust:
 
 #: MIL-F-8785C severities -> (JSBSim probability-of-exceedance index, wind at 20 ft in m/s).
 #: JSBSim's FGWinds documents index 3 = light, 4 = moderate, 6 = severe; the 20 ft winds are the
-#: specification's 15, 30 and 45 knots.
+#: specification's 15, 30 and 45 knots, used below 2000 ft above sea level only (above, the
+#: index alone sets the intensity: ``bridge.HIGH_ALTITUDE_TURBULENCE_M``, docs/bridge.md).
 TURBULENCE_SEVERITIES: dict[str, tuple[int, float]] = {
     "none": (0, 0.0),
     "light": (3, 15 * 0.514444),
@@ -100,7 +101,8 @@ class Turbulence:
     severity: str = _choice("none", tuple(TURBULENCE_SEVERITIES),
                             doc="none, light, moderate or severe (MIL-F-8785C)")
     wind_at_20ft_mps: float = _num(-1.0, -1.0, 40.0,
-                                   doc="low-altitude reference wind, m/s; -1 = the severity's")
+                                   doc="low-altitude reference wind (below 2000 ft AMSL), m/s; "
+                                       "-1 = the severity's")
 
 
 @dataclass(frozen=True)

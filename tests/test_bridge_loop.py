@@ -73,6 +73,31 @@ def test_dryden_turbulence_is_seeded_and_deterministic():
     assert Turbulence().severity == "none"
 
 
+def test_wind_at_20ft_sets_the_turbulence_only_at_low_altitude(caplog):
+    """JSBSim's MIL-F-8785C turbulence takes its intensity from the wind at 20 ft only below
+    2000 ft above sea level: at the missions' 1000 m the truth wind
+    after 10 s of light turbulence is bit for bit the same whether ``wind_at_20ft_mps`` is 0.5
+    or the severity's 7.7 m/s, and
+    the bridge warns that the key does nothing there (naming it); at 250 m the two differ by
+    more than 0.05 m/s and nothing is said."""
+    text = ("seed = 3\n[start]\nalt_m = {alt}\n[wind.turbulence]\nseverity = \"light\"\n"
+            "wind_at_20ft_mps = {w20}\n")
+    for alt, same in ((1000.0, True), (250.0, False)):
+        winds = []
+        for w20 in (0.5, -1.0):
+            caplog.clear()
+            _, result = _fly(parse_scenario(text.format(alt=alt, w20=w20)), 10.0)
+            winds.append(result.end.wind_ned)
+            warned = [r.getMessage() for r in caplog.records
+                      if "wind.turbulence.wind_at_20ft_mps" in r.getMessage()]
+            assert len(warned) == (1 if same and w20 >= 0 else 0), (alt, w20, warned)
+        assert np.max(np.abs(winds[1])) > 0.1                    # there is turbulence
+        if same:
+            np.testing.assert_array_equal(winds[0], winds[1])
+        else:
+            assert np.max(np.abs(winds[0] - winds[1])) > 0.05, winds
+
+
 @pytest.mark.parametrize("rate", [1.0, 5.0, 7.3, 50.0, 120.0])
 def test_schedule_is_floor_of_k_r_over_fs(rate):
     from sim_bridge.frames import Schedule
