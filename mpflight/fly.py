@@ -6,6 +6,7 @@ Examples::
     mpflight fly missions/default.plan --wind 10@270 --seed 3 --summary out.json
     mpflight fly --turbulence light --estimator kf --log logs/run.mcap
     mpflight fly --realtime --speedup 5                 # paced by the wall clock, 5x
+    mpflight fly --speedup 5                            # lockstep, at most 5x real time
 
 The mission file is validated first (a bad file is refused, naming the line or item, before
 anything starts). Then the companion and the bridge start on free loopback ports, a small
@@ -49,8 +50,10 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                         help="random seed of the bridge's sensors and turbulence (default: the "
                              "scenario's; 1)")
     parser.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
-    parser.add_argument("--speedup", type=float, default=1.0, metavar="X",
-                        help="realtime speed-up factor (default 1)")
+    parser.add_argument("--speedup", type=float, default=None, metavar="X",
+                        help="with --realtime: the pace, X times real time (default 1); in "
+                             "lockstep: at most X times real time (default: as fast as it goes), "
+                             "as PX4's PX4_SIM_SPEED_FACTOR")
     parser.add_argument("--estimator", choices=("mhe", "kf"), default="mhe", help="wind estimator")
     parser.add_argument("--controller", choices=("mpc", "pid"), default="mpc",
                         help="autopilot: explicit MPC (default) or the PID baseline")
@@ -92,7 +95,7 @@ def prepare(args: argparse.Namespace, mission_path: Path):
 
     mission = load_mission(mission_path)
     wind = parse_speed_from(args.wind) if getattr(args, "wind", None) is not None else None
-    if not (math.isfinite(args.speedup) and args.speedup > 0):
+    if args.speedup is not None and not (math.isfinite(args.speedup) and args.speedup > 0):
         raise ValueError(f"--speedup must be a positive number, got {args.speedup}")
     log_path = Path(args.log) if args.log else default_log_path(str(mission_path))
     cruise = mission.cruise_speed or 23.0

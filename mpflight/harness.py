@@ -345,7 +345,8 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
                scenario_file: str | Path | None = None, mission: str | Path | Sequence | None = None,
                log: str | Path | None = None, estimator: str = "mhe",
                controller: str = "mpc", signing_key: str | Path | None = None,
-               realtime: bool = False, speedup: float = 1.0, link_faults: str | None = None,
+               realtime: bool = False, speedup: float | None = None,
+               link_faults: str | None = None,
                fault_seed: int = 1, home_item: bool = False,
                foxglove: str | None = None) -> Iterator[SitlGcs]:
     """Start a pair (lockstep unless ``realtime``) and yield its :class:`SitlGcs`; stops both
@@ -363,7 +364,9 @@ def start_sitl(scenario: str | Path | None = None, *, wind: str | None = None,
     ``signing_key``: a key file (raw 32 bytes or hex, docs/robustness.md): the companion
     requires signed commands (``--signing-key``) and this GCS signs with the key.
     ``realtime``, ``speedup``: pace the bridge by the wall clock, ``speedup`` times real time
-    (``mpflight fly --realtime --speedup``); timeouts stay in simulated seconds.
+    (``mpflight fly --realtime --speedup``; default 1); without ``realtime`` a ``speedup``
+    paces the lockstep at most that many times real time (None: as fast as it goes);
+    timeouts stay in simulated seconds.
     ``link_faults``: a fault spec (``"drop=0.1,jitter_ms=20"``, :func:`mpflight.faults.parse_spec`)
     applied by a seeded proxy on the bridge link (seed ``fault_seed``) and one on the GCS link
     (``fault_seed + 1``), as ``mpflight fly --link-faults``; see :attr:`SitlGcs.faults`.

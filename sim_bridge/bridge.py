@@ -11,6 +11,9 @@ controls for frame k, apply them, set the wind of frame k (steady + gusts), step
   lockstep as soon as an answer echoing the current frame arrives. If no answer has come for
   ``failsafe.timeout_s`` of simulation time, the failsafe flies (:mod:`sim_bridge.failsafe`).
   Before frame 0 is answered the bridge waits up to ``lockstep.connect_timeout_s`` for a companion.
+  With ``lockstep.pace`` > 0 a lockstep frame also waits for its wall-clock slot, ``k dt /
+  pace`` after frame 0's answer, so the flight runs at most ``pace`` times real time (PX4's
+  lockstep speed factor): the same frames and bytes, only slower.
 - **realtime**: frame k starts at wall time ``k dt / speedup``; the latest command received is
   applied whatever its ``time_usec``; ``failsafe.timeout_s`` without one engages the failsafe.
 - **hold-trim**: no companion; the trim controls are held and frames run as fast as they can.
@@ -142,6 +145,13 @@ def _warn_unused_wind_at_20ft(turbulence: Turbulence, alt_m: float) -> None:
                     f"(docs/bridge.md)")
 
 
+def _sleep_until(deadline: float) -> None:
+    """Sleep until ``deadline`` (``time.perf_counter`` seconds); at once if it has passed."""
+    left = deadline - time.perf_counter()
+    if left > 0.0:
+        time.sleep(left)
+
+
 class Bridge:
     """Runs frames of ``fdm`` (an ``AerosondeFDM`` or anything with ``state``, ``set_controls``,
     ``set_steady_wind_ned``, ``step``) and talks to the companion through ``link``."""
@@ -180,6 +190,7 @@ class Bridge:
         read, send = self.fdm.state, self.encoder.send_frame
         set_controls, step, counters = self.fdm.set_controls, self.fdm.step, self.counters
         gusts = self.sc.wind.gusts
+        pace = self.sc.lockstep.pace if self.mode == "lockstep" else 0.0
         while k < n and not self.stop_requested:
             state = start if k == 0 else read()
             sensor_bytes = send(k, state)
@@ -189,6 +200,8 @@ class Bridge:
                 answered = True
                 wall0, cpu0 = time.perf_counter(), time.process_time()
             set_controls(self._controls_for(k, state, sensor_bytes, wall0, answered))
+            if pace and self._lost_since is None:
+                _sleep_until(wall0 + (k + 1) / (self.fs * pace))
             if gusts:
                 self._apply_wind(k / self.fs)
             step()

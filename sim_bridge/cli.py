@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     mode.add_argument("--realtime", action="store_true",
                       help="pace frames by the wall clock instead of lockstep")
     parser.add_argument("--speedup", type=float, default=None, metavar="X",
-                        help="realtime speed-up factor, fractional allowed (default 1)")
+                        help="with --realtime: the pace, X times real time, fractional allowed "
+                             "(default 1); in lockstep: at most X times real time")
     parser.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
                         help="wall-clock wait for each frame's answer before re-sending (default 0.1)")
     parser.add_argument("--lockstep-spin", type=float, default=None, metavar="S",
@@ -62,6 +63,7 @@ def _scenario_from(args: argparse.Namespace):
     speed, from_deg = parse_speed_from(args.wind) if args.wind is not None else (None, None)
     return sc.with_overrides(seed=args.seed, wind_speed_mps=speed, wind_from_deg=from_deg,
                              lockstep=False if args.realtime else None, speedup=args.speedup,
+                             pace=None if args.realtime or args.hold_trim else args.speedup,
                              lockstep_timeout_s=args.lockstep_timeout,
                              lockstep_spin_s=args.lockstep_spin)
 

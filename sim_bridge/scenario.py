@@ -212,6 +212,9 @@ class Lockstep:
                                     doc="wall-clock wait for the companion's first answer, s")
     speedup: float = _num(1.0, 0.0, 1000.0, lo_open=True,
                           doc="realtime speed-up (fractional allowed); also paces a lost link")
+    pace: float = _num(0.0, 0.0, 1000.0,
+                       doc="lockstep at most this many times real time, as PX4's "
+                           "PX4_SIM_SPEED_FACTOR (0: as fast as the two processes go)")
     spin_s: float = _num(DEFAULT_SPIN_S, 0.0, MAX_SPIN_S,
                          doc="wall-clock part of each lockstep wait spent polling before sleeping, s")
 
@@ -251,7 +254,7 @@ class Scenario:
     def with_overrides(self, *, seed: int | None = None, wind_speed_mps: float | None = None,
                        wind_from_deg: float | None = None, turbulence: str | None = None,
                        start: Start | None = None, lockstep: bool | None = None,
-                       speedup: float | None = None,
+                       speedup: float | None = None, pace: float | None = None,
                        lockstep_timeout_s: float | None = None,
                        lockstep_spin_s: float | None = None) -> Scenario:
         """A copy with command-line overrides applied (validated like file values)."""
@@ -282,6 +285,9 @@ class Scenario:
         if speedup is not None:
             _check_value(Lockstep, "speedup", speedup, "lockstep.speedup", "command line")
             ls = dataclasses.replace(ls, speedup=speedup)
+        if pace is not None:
+            _check_value(Lockstep, "pace", pace, "lockstep.pace", "command line")
+            ls = dataclasses.replace(ls, pace=pace)
         if lockstep_timeout_s is not None:
             _check_value(Lockstep, "timeout_s", lockstep_timeout_s, "lockstep.timeout_s",
                          "command line")
