@@ -33,16 +33,21 @@ READY_TIMEOUT_S = 600.0
 
 def start_state(mission: Mission, airspeed: float) -> "Start":
     """The scenario's ``[start]`` for ``mission``: over home, at the first positioned item's
-    altitude, heading for it (degrees, m AMSL, m/s, degrees true)."""
+    altitude, heading for it (degrees, m AMSL, m/s, degrees true), at ``airspeed`` clipped to
+    the default airspeed envelope there (``SpeedConfig``: what guidance will command)."""
     from companion.flight.geo import LocalFrame
+    from companion.flight.planner import SpeedConfig
     from sim_bridge.scenario import Start
 
     first = next((it for it in mission.items if it.command in POSITION_COMMANDS), None)
     if first is None:
-        return Start(mission.home_lat, mission.home_lon, mission.home_alt + 100.0, airspeed, 0.0)
+        alt = mission.home_alt + 100.0
+        return Start(mission.home_lat, mission.home_lon, alt, SpeedConfig().clip(airspeed, alt),
+                     0.0)
     n, e = LocalFrame(mission.home_lat, mission.home_lon, mission.home_alt).to_ne(first.x, first.y)
     heading = math.degrees(math.atan2(e, n)) % 360.0 if math.hypot(n, e) > 1.0 else 0.0
-    return Start(mission.home_lat, mission.home_lon, mission.altitude_amsl(first), airspeed,
+    alt = mission.altitude_amsl(first)
+    return Start(mission.home_lat, mission.home_lon, alt, SpeedConfig().clip(airspeed, alt),
                  heading)
 
 

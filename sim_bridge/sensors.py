@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from contract.atmosphere import isa_density, isa_pressure, isa_temperature
 from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Sensors
 
@@ -30,11 +31,6 @@ __all__ = ["sensor_rng", "isa_pressure", "isa_temperature", "isa_density",
            "GaussMarkov", "Imu", "Magnetometer", "Barometer", "PitotSensor", "Gnss", "GnssFix",
            "Ahrs", "SensorSuite"]
 
-# ISA (ICAO 1993) troposphere and lower stratosphere, valid 0 .. 20 km
-_P0, _T0, _L, _G0, _R = 101325.0, 288.15, 0.0065, 9.80665, 287.05287
-_H11 = 11000.0
-_T11 = _T0 - _L * _H11
-_P11 = _P0 * (_T11 / _T0) ** (_G0 / (_R * _L))
 
 # WGS-84 ellipsoid, for turning NED position errors into latitude and longitude
 _A, _E2 = 6378137.0, 6.69437999014e-3
@@ -43,23 +39,6 @@ _A, _E2 = 6378137.0, 6.69437999014e-3
 def sensor_rng(seed: int, name: str) -> np.random.Generator:
     """The generator of sensor ``name``: ``SeedSequence(seed, spawn_key=(crc32(name),))``."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
-
-
-def isa_temperature(alt_m: float) -> float:
-    """ISA temperature (K) at geopotential altitude ``alt_m`` (treated as geometric here)."""
-    return _T0 - _L * alt_m if alt_m < _H11 else _T11
-
-
-def isa_pressure(alt_m: float) -> float:
-    """ISA static pressure (Pa) at altitude ``alt_m``: p0 (T/T0)^(g0/(R L)) below 11 km."""
-    if alt_m < _H11:
-        return _P0 * (isa_temperature(alt_m) / _T0) ** (_G0 / (_R * _L))
-    return _P11 * math.exp(-_G0 * (alt_m - _H11) / (_R * _T11))
-
-
-def isa_density(alt_m: float) -> float:
-    """ISA density (kg/m^3) at altitude ``alt_m``: rho = p / (R T)."""
-    return isa_pressure(alt_m) / (_R * isa_temperature(alt_m))
 
 
 class _Normals:

@@ -176,6 +176,7 @@ def test_the_airspeed_floor_is_the_slowest_airspeed_the_aircraft_holds(shipped):
     from sim_bridge.trim import trim
     floor = SpeedConfig().min_airspeed
     assert floor == shipped.climb_performance()["airspeed"][0] == 22.0
+    assert SpeedConfig().floor_altitude == shipped.meta["climb_performance"]["altitude"] == 1000.0
     assert next(p for p in default_params() if p.name == "AIRSPEED_MIN").default == floor
     fdm = AerosondeFDM()
     for altitude in (1000.0, 1305.0):
@@ -203,3 +204,30 @@ def test_a_mission_at_the_floor_holds_its_altitude(tmp_path):
     # the upwind groundspeed legs ask for up to 30 m/s: inside the explicit law's box since it
     # covers AIRSPEED_MAX (0 fallbacks measured; 690 of 10038 steps with the old box)
     assert s["mpc_fallbacks"] <= 0.01 * s["mpc_steps"]
+
+
+def test_the_floor_keeps_its_dynamic_pressure_at_altitude(tmp_path):
+    """The default mission lifted by 2000 m (2950-3100 m AMSL), calm, seed 3: guidance flies the
+    cruise at the floor's 24.3 m/s there (22 m/s at 1000 m, the same dynamic pressure), where
+    JSBSim's trim still leaves the elevator a margin (23 m/s needs 0.96 of full up at 3000 m,
+    25 m/s 0.69). Altitude RMS within 1.5 m (measured 0.6; 49 m with the floor a fixed 22 m/s,
+    flown at the cruise's 23), every item reached."""
+    from companion.flight.planner import SpeedConfig
+    lines = (ROOT / "missions" / "default.waypoints").read_text().splitlines()
+    out = lines[:1]
+    for line in lines[1:]:
+        c = line.split("\t")
+        if c[2] == "3":                                   # relative to home: lift by 2000 m
+            c[10] = f"{float(c[10]) + 2000.0:.8f}"
+        out.append("\t".join(c))
+    mission = tmp_path / "high.waypoints"
+    mission.write_text("\n".join(out) + "\n")
+    assert 24.2 < SpeedConfig().floor(3000.0) < 24.4
+    run = fly(tmp_path, "high", "--seed", "3", mission=mission)
+    s = run.summary
+    assert s is not None and run.returncode == 0, run.stderr[-3000:]
+    print(f"\n2950-3100 m: altitude RMS {s['altitude_rms_m']:.3f} m, max {s['altitude_max_m']:.2f} m, "
+          f"airspeed RMS {s['airspeed_rms_mps']:.3f} m/s, {s['mpc_clipped']} clipped")
+    assert s["completed"] is True and s["waypoints_reached"] == s["waypoints_total"]
+    assert s["mpc_infeasible"] == 0
+    assert s["altitude_rms_m"] <= 1.5

@@ -281,14 +281,20 @@ def test_legs_are_planned_at_the_speed_guidance_flies():
     planned there: an airspeed leg at the clipped airspeed, a groundspeed leg at no less than the
     floor (downwind the floor makes the aircraft faster over ground than commanded); a speed
     inside the envelope is planned as commanded."""
-    config = PlannerConfig(speed=SpeedConfig(22.0, 30.0))
+    config = PlannerConfig(speed=SpeedConfig(22.0, 30.0, floor_altitude=1000.0))
     bank, w = config.bank_limit, 8.0
     for speed, planned in [(SpeedSetting(AIRSPEED, 18.0), 22.0), (SpeedSetting(AIRSPEED, 34.0), 30.0),
                            (SpeedSetting(AIRSPEED, 25.0), 25.0),
                            (SpeedSetting(GROUNDSPEED, 15.0), 22.0),
                            (SpeedSetting(GROUNDSPEED, 27.0), 27.0)]:
-        assert leg_radius(speed, w, config) == pytest.approx(min_turn_radius(planned, w, bank), rel=1e-12)
+        assert leg_radius(speed, w, config, 1000.0) == \
+            pytest.approx(min_turn_radius(planned, w, bank), rel=1e-12)
     assert min_turn_radius(22.0, w, bank) > 1.2 * min_turn_radius(18.0, w, bank)
+    # at 3000 m the floor is 24.3 m/s (the same dynamic pressure): a 23 m/s leg is planned there
+    floor = config.speed.floor(3000.0)
+    assert 24.2 < floor < 24.4
+    assert leg_radius(SpeedSetting(AIRSPEED, 23.0), w, config, 3000.0) == \
+        pytest.approx(min_turn_radius(floor, w, bank), rel=1e-12)
 
 
 def test_replan_keeps_the_jump_counts_and_the_current_item():

@@ -265,13 +265,13 @@ class AltitudeReference:
 
 
 def airspeed_reference(speed: SpeedSetting, course: float, wind: tuple[float, float],
-                       config: SpeedConfig = SpeedConfig()) -> float:
+                       altitude: float, config: SpeedConfig = SpeedConfig()) -> float:
     """Airspeed (m/s) to fly for the hold ``speed``: its airspeed, or the airspeed that holds its
-    groundspeed along ``course`` in ``wind``; clipped to the envelope."""
+    groundspeed along ``course`` in ``wind``; clipped to the envelope at ``altitude`` (m AMSL)."""
     va = speed.speed
     if speed.kind == GROUNDSPEED:
         va = airspeed_for_groundspeed(speed.speed, course, wind)
-    return config.clip(va)
+    return config.clip(va, altitude)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,6 +325,7 @@ class MissionGuidance:
             reached.append(self.plan.legs[self._leg].item_index)
             self._leg += 1
         leg = self.plan.legs[self._leg]
-        va = airspeed_reference(leg.speed if speed is None else speed, lat.course, wind, self.config.speed)
+        va = airspeed_reference(leg.speed if speed is None else speed, lat.course, wind,
+                                self.altitude_ref.altitude, self.config.speed)
         alt, climb = self.altitude_ref.update(leg.altitude, dt, va)
         return GuidanceOutput(lat, alt, climb, va, leg, tuple(reached))

@@ -32,6 +32,7 @@ from companion.flight.dubins import (G, Arc, Path, Pose, circle_entry, dubins_le
 from companion.flight.geo import LocalFrame
 from companion.mission import (DO_CHANGE_SPEED, DO_JUMP, NAV_LOITER_TIME, NAV_LOITER_TURNS,
                                NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, Mission, MissionItem)
+from contract.atmosphere import isa_density
 
 AIRSPEED, GROUNDSPEED = "airspeed", "groundspeed"
 
@@ -46,16 +47,28 @@ class SpeedSetting:
 @dataclass(frozen=True)
 class SpeedConfig:
     """The airspeed envelope (m/s, true airspeed) guidance commands and the planner plans turns
-    at (the parameters AIRSPEED_MIN and AIRSPEED_MAX). The default floor, 22 m/s, is the slowest
-    airspeed of the shipped model's climb-performance record (``sim_bridge.trim``): below about
-    21 m/s the Aerosonde's elevator cannot hold steady level flight (at 20 m/s and 1000 m the
-    trim needs more than full up elevator), so a slower command would sink the aircraft."""
+    at (the parameters AIRSPEED_MIN and AIRSPEED_MAX).
+
+    The floor is ``min_airspeed`` at ``floor_altitude`` (m AMSL) and keeps its dynamic pressure
+    elsewhere: ``min_airspeed sqrt(rho(floor_altitude) / rho(h))`` at altitude h (ISA), an
+    equivalent-airspeed floor as ArduPilot's airspeed parameters are, since what runs out is the
+    elevator's moment, which goes with the dynamic pressure (21.2 m/s at 150 m, 23.1 at 2000 m,
+    24.3 at 3000 m). The default, 22 m/s at 1000 m, is the slowest airspeed of the shipped
+    model's climb-performance record (``sim_bridge.trim``): below about 21 m/s the Aerosonde's
+    elevator cannot hold steady level flight there (at 20 m/s the trim needs more than full up
+    elevator), so a slower command would sink the aircraft. The ceiling is a true airspeed."""
     min_airspeed: float = 22.0
     max_airspeed: float = 30.0
+    floor_altitude: float = 1000.0
 
-    def clip(self, airspeed: float) -> float:
-        """``airspeed`` (m/s) limited to the envelope."""
-        return max(self.min_airspeed, min(self.max_airspeed, airspeed))
+    def floor(self, altitude: float) -> float:
+        """The slowest airspeed (m/s, true) at ``altitude`` (m AMSL)."""
+        return self.min_airspeed * math.sqrt(isa_density(self.floor_altitude) /
+                                             isa_density(altitude))
+
+    def clip(self, airspeed: float, altitude: float) -> float:
+        """``airspeed`` (m/s) limited to the envelope at ``altitude`` (m AMSL)."""
+        return max(self.floor(altitude), min(self.max_airspeed, airspeed))
 
 
 @dataclass(frozen=True)
@@ -144,14 +157,15 @@ def flight_sequence(mission: Mission, start_index: int = 0, cruise: SpeedSetting
     return out
 
 
-def leg_radius(speed: SpeedSetting, wind_speed: float, config: PlannerConfig) -> float:
-    """Minimum turn radius (m) of a leg flown at ``speed`` in wind of ``wind_speed`` m/s, at the
-    speed guidance will fly: an airspeed within ``config.speed``'s envelope; a groundspeed of at
-    least the envelope's floor (where the floor binds, downwind, the aircraft flies faster over
-    ground than commanded)."""
+def leg_radius(speed: SpeedSetting, wind_speed: float, config: PlannerConfig,
+               altitude: float) -> float:
+    """Minimum turn radius (m) of a leg flown at ``speed`` in wind of ``wind_speed`` m/s at
+    ``altitude`` (m AMSL), at the speed guidance will fly: an airspeed within ``config.speed``'s
+    envelope there; a groundspeed of at least the envelope's floor (where the floor binds,
+    downwind, the aircraft flies faster over ground than commanded)."""
     envelope = config.speed
-    v = envelope.clip(speed.speed) if speed.kind == AIRSPEED else \
-        max(speed.speed, envelope.min_airspeed)
+    v = envelope.clip(speed.speed, altitude) if speed.kind == AIRSPEED else \
+        max(speed.speed, envelope.floor(altitude))
     return min_turn_radius(v, wind_speed, config.bank_limit, config.g)
 
 
@@ -221,13 +235,13 @@ def choose_headings(start: Pose, points: list[tuple[float, float]], radius: list
 _LOITERS = (NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_LOITER_UNLIM)
 
 
-def _run_headings(mission: Mission, seq, targets, k0: int, pose: Pose, wind_speed: float,
-                  config: PlannerConfig) -> dict[int, float]:
+def _run_headings(mission: Mission, seq, targets, altitudes, k0: int, pose: Pose,
+                  wind_speed: float, config: PlannerConfig) -> dict[int, float]:
     """Headings for the run of waypoint/RTL steps from step ``k0`` up to the next loiter."""
     k1 = k0
     while k1 < len(seq) and mission.items[seq[k1][0]].command not in _LOITERS:
         k1 += 1
-    radii = [leg_radius(seq[k][1], wind_speed, config) for k in range(k0, k1)]
+    radii = [leg_radius(seq[k][1], wind_speed, config, altitudes[k]) for k in range(k0, k1)]
     following = targets[k1] if k1 < len(targets) else None
     chosen = choose_headings(pose, targets[k0:k1], radii, following)
     return dict(zip(range(k0, k1), chosen))
@@ -270,6 +284,20 @@ def _target(mission: Mission, frame: LocalFrame, item: MissionItem) -> tuple[flo
     return frame.to_ne(item.x, item.y)
 
 
+def _step_altitudes(mission: Mission, seq, start_altitude: float | None) -> list[float]:
+    """The target altitude (m AMSL) of each step of ``seq``: its item's; an RTL keeps the one
+    before it (``start_altitude`` when it comes first; home's when that is None too)."""
+    out, altitude = [], start_altitude
+    for i, _ in seq:
+        item = mission.items[i]
+        if item.command != NAV_RETURN_TO_LAUNCH:
+            altitude = mission.altitude_amsl(item)
+        elif altitude is None:
+            altitude = mission.home_alt
+        out.append(altitude)
+    return out
+
+
 def plan_mission(mission: Mission, start: Pose, airspeed: float,
                  wind: tuple[float, float] = (0.0, 0.0), config: PlannerConfig = PlannerConfig(),
                  start_index: int = 0, start_altitude: float | None = None,
@@ -292,16 +320,14 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
         flight_sequence(mission, start_index, SpeedSetting(AIRSPEED, airspeed),
                         jumps_left=jumps_left, counters=jumps)
     targets = [_target(mission, frame, mission.items[i]) for i, _ in seq]
+    altitudes = _step_altitudes(mission, seq, start_altitude)
     path, legs, pose = Path(), [], start
     headings: dict[int, float] = {}
     altitude = start_altitude
     for k, (i, speed) in enumerate(seq):
         item = mission.items[i]
-        if item.command != NAV_RETURN_TO_LAUNCH:
-            altitude = mission.altitude_amsl(item)
-        elif altitude is None:
-            altitude = mission.home_alt
-        r_turn = leg_radius(speed, wind_speed, config)
+        altitude = altitudes[k]
+        r_turn = leg_radius(speed, wind_speed, config, altitude)
         s0 = path.length
         if item.command in _LOITERS:
             given = abs(item.param3) if math.isfinite(item.param3) and item.param3 != 0 \
@@ -311,7 +337,8 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
             kind = "loiter"
         else:
             if k not in headings:
-                headings.update(_run_headings(mission, seq, targets, k, pose, wind_speed, config))
+                headings.update(_run_headings(mission, seq, targets, altitudes, k, pose,
+                                              wind_speed, config))
             end = Pose(targets[k][0], targets[k][1], headings[k])
             segs = list(dubins_shortest(pose, end, r_turn).segments)
             pose, radius = end, r_turn
@@ -325,12 +352,12 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
     if math.isfinite(path.length):
         last = legs[-1] if legs else None
         speed = last.speed if last else SpeedSetting(AIRSPEED, airspeed)
-        radius = max(config.loiter_radius, leg_radius(speed, wind_speed, config))
+        altitude = altitude if altitude is not None else mission.home_alt
+        radius = max(config.loiter_radius, leg_radius(speed, wind_speed, config, altitude))
         s0 = path.length
         path.extend([_hold(pose, radius)])
-        legs.append(Leg(last.item_index if last else -1, "hold", s0, math.inf,
-                        altitude if altitude is not None else mission.home_alt, speed, radius,
-                        pose.ne))
+        legs.append(Leg(last.item_index if last else -1, "hold", s0, math.inf, altitude, speed,
+                        radius, pose.ne))
     return MissionPlan(path, legs, frame, tuple(wind))
 
 
@@ -342,7 +369,8 @@ def replan(plan: MissionPlan, mission: Mission, pose: Pose, s: float, wind: tupl
     leg = plan.leg_at(s)
     cruise = plan.legs[0].speed.speed
     if leg.kind == "hold":
-        radius = max(config.loiter_radius, leg_radius(leg.speed, math.hypot(*wind), config))
+        radius = max(config.loiter_radius,
+                     leg_radius(leg.speed, math.hypot(*wind), config, leg.altitude))
         hold = Path([_hold(pose, radius)])
         return MissionPlan(hold, [replace(leg, s_start=0.0, radius=radius, target=pose.ne)],
                            plan.frame, tuple(wind))

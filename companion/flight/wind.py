@@ -54,10 +54,10 @@ import numpy as np
 
 from companion.theory.kalman import KalmanFilter, LinearSystem, finite
 from companion.theory.mhe import Constraints, MovingHorizonEstimator, Polyhedron
+from contract.atmosphere import GAS_CONSTANT_AIR
 
 EstimatorKind = Literal["mhe", "kf"]
 ModelKind = Literal["triangle", "thesis"]
-GAS_CONSTANT_AIR = 287.05287      # J/(kg K), the ISA value the bridge uses
 _ALPHA_LIMITS = (-0.3, 0.5)       # rad; a solved angle of attack outside is clipped
 #: GNSS periods predicted one by one in a gap; a longer gap jumps (the covariance then keeps
 #: the widening of these steps): 60 s at 5 Hz, so a wild time stamp cannot stall the loop

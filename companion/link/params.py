@@ -83,7 +83,7 @@ def default_params() -> list[Param]:
     return [
         Param("AIRSPEED_CRUISE", REAL32, 23.0, 15.0, 35.0, "m/s", "cruise airspeed"),
         Param("AIRSPEED_MIN", REAL32, SPEED.min_airspeed, 15.0, 30.0, "m/s",
-              "lowest commanded airspeed"),
+              "lowest commanded airspeed (true at 1000 m; the same dynamic pressure elsewhere)"),
         Param("AIRSPEED_MAX", REAL32, SPEED.max_airspeed, 18.0, 50.0, "m/s",
               "highest commanded airspeed"),
         Param("BANK_LIMIT_DEG", REAL32, 30.0, 5.0, 45.0, "deg",
