@@ -182,7 +182,11 @@ class Navigator:
     def change_speed(self, speed_type: int, speed_mps: float) -> int:
         if speed_mps < 0:
             return ACCEPTED
-        lo, hi = self.params.get("AIRSPEED_MIN"), self.params.get("AIRSPEED_MAX")
+        envelope = self._speed_config()
+        hi = envelope.max_airspeed
+        # the floor where the aircraft is (AIRSPEED_MIN holds at 1000 m: SpeedConfig.floor)
+        lo = envelope.floor(self.guidance.altitude_ref.altitude) if self.guidance else \
+            envelope.min_airspeed
         if speed_type == 0 and not lo <= speed_mps <= hi:
             return DENIED
         if speed_type == 1 and not 0 < speed_mps <= hi:
@@ -235,13 +239,17 @@ class Navigator:
 
     def _configs(self) -> tuple[PlannerConfig, GuidanceConfig]:
         bank = self.params.si("BANK_LIMIT_DEG")
-        speed = SpeedConfig(self.params.get("AIRSPEED_MIN"), self.params.get("AIRSPEED_MAX"))
+        speed = self._speed_config()
         planner = PlannerConfig(bank_limit=max(bank - PLANNER_BANK_MARGIN, math.radians(5.0)),
                                 loiter_radius=self.params.get("LOITER_RADIUS"), speed=speed)
         guidance = GuidanceConfig(lateral=LateralConfig(bank_limit=bank),
                                   longitudinal=LongitudinalConfig(envelope=self.climb_envelope),
                                   speed=speed)
         return planner, guidance
+
+    def _speed_config(self) -> SpeedConfig:
+        """The airspeed envelope of the parameters AIRSPEED_MIN and AIRSPEED_MAX."""
+        return SpeedConfig(self.params.get("AIRSPEED_MIN"), self.params.get("AIRSPEED_MAX"))
 
     def _plan(self, nav: NavState, wind: tuple[float, float]) -> None:
         kind, first = self._request
@@ -270,7 +278,7 @@ class Navigator:
     def _replan(self, nav: NavState, wind: tuple[float, float]) -> None:
         g = self.guidance
         pose = Pose(nav.north, nav.east, nav.course)
-        planner, _ = self._configs()
+        planner, g.config = self._configs()
         g.replace_plan(replan(g.plan, self.mission, pose, g.lateral.s or 0.0, wind, planner))
         self._wind = tuple(wind)
         self.replans += 1
@@ -323,7 +331,8 @@ class Navigator:
         self.reached.append(index)
 
     def _on_param(self, name: str) -> None:
-        if name in ("BANK_LIMIT_DEG", "LOITER_RADIUS", "AIRSPEED_CRUISE") and self.guidance:
+        if name in ("BANK_LIMIT_DEG", "LOITER_RADIUS", "AIRSPEED_CRUISE", "AIRSPEED_MIN",
+                    "AIRSPEED_MAX") and self.guidance:
             if self._request is None and self._kind == "mission":
                 self._jumps_at_start = self.jump_counters()   # the loop counts go on
             self._request = self._request or self._replan_request()

@@ -126,8 +126,8 @@ def setup(args: argparse.Namespace, prog: str):
 
 def companion_args(args: argparse.Namespace, flown, mission_path: Path, mission, log_path: Path,
                    gcs_target: str, hold: bool) -> list[str]:
-    """The companion's command line; ``flown``: the bridge's ``Scenario`` (its seed, wind and
-    turbulence go into the log's run metadata)."""
+    """The companion's command line; ``flown``: the bridge's ``Scenario`` (its seed, wind,
+    turbulence and pace go into the log's run metadata)."""
     home = f"{mission.home_lat!r},{mission.home_lon!r},{mission.home_alt!r}"
     wind = f"{flown.wind.speed_mps:g}@{flown.wind.from_deg:g}"
     # each run its own vehicle state next to its log (runs sharing a log directory must not
@@ -139,7 +139,8 @@ def companion_args(args: argparse.Namespace, flown, mission_path: Path, mission,
            "--meta", f"seed={flown.seed}", "--meta", f"wind={wind}",
            "--meta", f"turbulence={flown.wind.turbulence.severity}",
            "--meta", f"realtime={args.realtime}",
-           "--meta", f"speedup={args.speedup}"]
+           "--meta", f"speedup={flown.lockstep.pace or 'unpaced'}" if flown.lockstep.enabled
+           else f"speedup={flown.lockstep.speedup}"]
     if getattr(args, "signing_key", None):
         out += ["--signing-key", str(args.signing_key)]
     if getattr(args, "foxglove", None):

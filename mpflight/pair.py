@@ -59,7 +59,7 @@ def flight_scenario(start: "Start", *, base: Path | None = None, seed: int | Non
 
     It is the scenario file ``base`` (docs/bridge.md keys; None: the built-in defaults) with
     the start put over the mission (``start``), lockstep and speed-up as the command line asks
-    (``speedup``: realtime's pace, or in lockstep the most times real time it may run, None:
+    (``speedup``: realtime's pace and, in lockstep, the most times real time it may run, None:
     the file's),
     and the seed, wind (speed m/s, degrees true it blows FROM) and turbulence severity given on
     the command line in place of the file's (None: the file's), by ``Scenario.with_overrides``
@@ -70,8 +70,7 @@ def flight_scenario(start: "Start", *, base: Path | None = None, seed: int | Non
     speed, from_deg = wind if wind is not None else (None, None)
     scenario = load_scenario(base).with_overrides(
         start=start, seed=seed, wind_speed_mps=speed, wind_from_deg=from_deg, turbulence=turbulence,
-        lockstep=not realtime, speedup=speedup,
-        pace=None if realtime or speedup is None else speedup)
+        lockstep=not realtime, speedup=speedup, pace=speedup)
     return scenario.to_toml(), scenario
 
 

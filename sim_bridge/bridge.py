@@ -11,9 +11,11 @@ controls for frame k, apply them, set the wind of frame k (steady + gusts), step
   lockstep as soon as an answer echoing the current frame arrives. If no answer has come for
   ``failsafe.timeout_s`` of simulation time, the failsafe flies (:mod:`sim_bridge.failsafe`).
   Before frame 0 is answered the bridge waits up to ``lockstep.connect_timeout_s`` for a companion.
-  With ``lockstep.pace`` > 0 a lockstep frame also waits for its wall-clock slot, ``k dt /
-  pace`` after frame 0's answer, so the flight runs at most ``pace`` times real time (PX4's
-  lockstep speed factor): the same frames and bytes, only slower.
+  With ``lockstep.pace`` > 0 a lockstep frame also waits for its wall-clock slot, ``(k - k0)
+  dt / pace`` after frame k0 (the first answered one, or the first after a lost link's end), so
+  the flight runs at most ``pace`` times real time (PX4's lockstep speed factor): the same
+  commands and physics, only slower (the scenario's digest, which frame 0's STATUSTEXT
+  carries, records the pace).
 - **realtime**: frame k starts at wall time ``k dt / speedup``; the latest command received is
   applied whatever its ``time_usec``; ``failsafe.timeout_s`` without one engages the failsafe.
 - **hold-trim**: no companion; the trim controls are held and frames run as fast as they can.
@@ -191,6 +193,7 @@ class Bridge:
         set_controls, step, counters = self.fdm.set_controls, self.fdm.step, self.counters
         gusts = self.sc.wind.gusts
         pace = self.sc.lockstep.pace if self.mode == "lockstep" else 0.0
+        anchor: tuple[int, float] | None = None   # (frame, wall time) the pace counts from
         while k < n and not self.stop_requested:
             state = start if k == 0 else read()
             sensor_bytes = send(k, state)
@@ -200,8 +203,13 @@ class Bridge:
                 answered = True
                 wall0, cpu0 = time.perf_counter(), time.process_time()
             set_controls(self._controls_for(k, state, sensor_bytes, wall0, answered))
-            if pace and self._lost_since is None:
-                _sleep_until(wall0 + (k + 1) / (self.fs * pace))
+            if pace:
+                if self._lost_since is not None:     # paced as a lost link; back: re-anchor
+                    anchor = None
+                elif anchor is None:
+                    anchor = (k, time.perf_counter())
+                else:
+                    _sleep_until(anchor[1] + (k - anchor[0]) / (self.fs * pace))
             if gusts:
                 self._apply_wind(k / self.fs)
             step()

@@ -36,11 +36,12 @@ import math
 from typing import Callable
 
 import contract.mavlink as contract
+from contract.atmosphere import isa_density
 from contract.wind import wind_from
 from sim_bridge.fdm import FDMState
 from sim_bridge.mavlink_io import MavlinkLink, mavlink2
 from sim_bridge.scenario import Scenario
-from sim_bridge.sensors import GnssFix, SensorSuite, isa_density
+from sim_bridge.sensors import GnssFix, SensorSuite
 
 __all__ = ["frame_time_us", "Schedule", "FrameEncoder", "IMU_FLAGS", "MAG_FLAGS", "BARO_FLAGS",
            "DIFF_FLAGS"]

@@ -23,12 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from contract.atmosphere import isa_density, isa_pressure, isa_temperature
+from contract.atmosphere import isa_pressure
 from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Sensors
 
-__all__ = ["sensor_rng", "isa_pressure", "isa_temperature", "isa_density",
-           "GaussMarkov", "Imu", "Magnetometer", "Barometer", "PitotSensor", "Gnss", "GnssFix",
+__all__ = ["sensor_rng", "GaussMarkov", "Imu", "Magnetometer", "Barometer", "PitotSensor", "Gnss", "GnssFix",
            "Ahrs", "SensorSuite"]
 
 

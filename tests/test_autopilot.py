@@ -601,16 +601,24 @@ def test_axis_input_offset_is_added_before_the_clip_and_held_as_flown(autopilot)
     ax.reset()
 
 
-def test_the_airspeed_envelope_is_inside_the_explicit_box():
-    """Every airspeed guidance may command (``SpeedConfig``: AIRSPEED_MIN..AIRSPEED_MAX, 22..30
-    m/s) is a setpoint r_u = V cos(alpha) - u_trim inside the longitudinal law's box for every
-    alpha in the soft limits [alpha_min, alpha_max] (r_u is not clamped: outside, the online twin
-    decides). The box was [-3, 5] m/s: 28 m/s and up fell back, 690 steps of the jump_speed
-    mission in 8@300 (tests/test_climb_envelope.py)."""
+def test_the_airspeed_envelope_is_inside_the_explicit_box(autopilot):
+    """Every airspeed guidance may command at 1000 m (``SpeedConfig``: 22..30 m/s there) is a
+    setpoint r_u = V cos(alpha) - u_trim inside the longitudinal law's box, within the setpoint
+    clamp (0.98 of it), for every alpha in the soft limits. The box was [-3, 5] m/s: 28 m/s and
+    up fell back, 690 steps of the jump_speed mission in 8@300 (tests/test_climb_envelope.py).
+    Lower down the floor is lower (21.1 m/s at 150 m) and at a high alpha its r_u would leave the
+    box: the setpoint is clamped to the box edge (about 21 m/s), as e_h and s are, so the law,
+    not the online twin, flies it."""
+    from companion.flight.autopilot import Setpoint
     from companion.flight.planner import SpeedConfig
     cfg, envelope = AutopilotConfig(), SpeedConfig()
-    t_u = LinearModel.load(DEFAULT_MODEL).trim["u"]
-    lo, hi = cfg.lon_ru_box
+    t = LinearModel.load(DEFAULT_MODEL).trim
+    lo, hi = (0.98 * b for b in cfg.lon_ru_box)
     cos_lo = min(math.cos(cfg.alpha_min), math.cos(cfg.alpha_max))
-    assert envelope.max_airspeed * 1.0 - t_u < hi - 0.1
-    assert envelope.min_airspeed * cos_lo - t_u > lo + 0.1
+    assert envelope.max_airspeed * 1.0 - t["u"] < hi
+    assert envelope.floor(1000.0) * cos_lo - t["u"] > lo
+    x = [t["u"], t["w"], 0.0, t["theta"], 1000.0, t["v"], 0.0, 0.0, 0.0, 0.0]
+    inside = 25.0 * t["u"] / math.hypot(t["u"], t["w"]) - t["u"]      # at the trim alpha
+    for v_ref, r_u in ((15.0, lo), (40.0, hi), (25.0, inside)):
+        lon = autopilot._mpc_states(x, Setpoint(v_ref, 1000.0), [0.0, 0.0, 0.0])[0]
+        assert lon[8] == pytest.approx(r_u, abs=1e-9), v_ref

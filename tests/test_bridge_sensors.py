@@ -9,10 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from contract.atmosphere import isa_density, isa_pressure
 from contract.rotation import quat_to_dcm
 from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import (Ahrs, Barometer, Gnss, GaussMarkov, Imu, Magnetometer, PitotSensor,
-                                SensorSuite, isa_density, isa_pressure, sensor_rng)
+                                SensorSuite, sensor_rng)
 
 SENSORS = Scenario().sensors
 FS = 120.0

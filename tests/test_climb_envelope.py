@@ -183,6 +183,11 @@ def test_the_airspeed_floor_is_the_slowest_airspeed_the_aircraft_holds(shipped):
         held, slow = trim(floor, altitude, fdm=fdm), trim(20.0, altitude, fdm=fdm)
         assert held.converged and held.controls[1] > -0.9, (altitude, held.controls)
         assert not slow.converged and slow.controls[1] <= -0.999, (altitude, slow.controls)
+    # the floor elsewhere keeps the dynamic pressure, and with it the elevator the trim needs
+    # (measured -0.7755 / -0.7752 / -0.7737 of full at 150 / 1000 / 3000 m)
+    envelope = SpeedConfig()
+    elevators = [trim(envelope.floor(h), h, fdm=fdm).controls[1] for h in (150.0, 1000.0, 3000.0)]
+    assert max(elevators) - min(elevators) < 0.01, elevators
 
 
 def test_a_mission_at_the_floor_holds_its_altitude(tmp_path):
@@ -231,3 +236,9 @@ def test_the_floor_keeps_its_dynamic_pressure_at_altitude(tmp_path):
     assert s["completed"] is True and s["waypoints_reached"] == s["waypoints_total"]
     assert s["mpc_infeasible"] == 0
     assert s["altitude_rms_m"] <= 1.5
+    from companion.logread import open_log
+    speeds = [(sp["airspeed_mps"], sp["altitude_m"])
+              for _, sp in open_log(run.log).json_messages("/guidance/setpoint")]
+    # the cruise, lifted to the floor at the reference (taken a step before the one logged)
+    assert max(abs(v - SpeedConfig().floor(h)) for v, h in speeds) < 1e-3
+    assert min(v for v, _ in speeds) > 24.2

@@ -289,12 +289,33 @@ def test_legs_are_planned_at_the_speed_guidance_flies():
                            (SpeedSetting(GROUNDSPEED, 27.0), 27.0)]:
         assert leg_radius(speed, w, config, 1000.0) == \
             pytest.approx(min_turn_radius(planned, w, bank), rel=1e-12)
-    assert min_turn_radius(22.0, w, bank) > 1.2 * min_turn_radius(18.0, w, bank)
     # at 3000 m the floor is 24.3 m/s (the same dynamic pressure): a 23 m/s leg is planned there
     floor = config.speed.floor(3000.0)
     assert 24.2 < floor < 24.4
     assert leg_radius(SpeedSetting(AIRSPEED, 23.0), w, config, 3000.0) == \
         pytest.approx(min_turn_radius(floor, w, bank), rel=1e-12)
+
+
+def test_descents_and_timed_loiters_are_planned_at_the_speed_flown():
+    """A leg descending from 3000 to 1000 m AMSL is planned at the floor of its start (24.3
+    m/s: guidance's altitude reference, and so its floor, comes down only along the leg); a
+    NAV_LOITER_TIME after a DO_CHANGE_SPEED below the floor sweeps time x the floor's speed /
+    radius (the speed flown), not the commanded one."""
+    from companion.mission import DO_CHANGE_SPEED, NAV_LOITER_TIME, Mission, MissionItem
+    config = PlannerConfig()
+    floor = config.speed.floor
+    items = (MissionItem(0, NAV_WAYPOINT, x=52.10, y=-0.6161, z=3000.0),
+             MissionItem(1, NAV_WAYPOINT, x=52.12, y=-0.6161, z=1000.0),
+             MissionItem(2, DO_CHANGE_SPEED, param1=0.0, param2=15.0, param3=-1.0),
+             MissionItem(3, NAV_LOITER_TIME, param1=60.0, param3=200.0, x=52.14, y=-0.6161,
+                         z=1000.0))
+    plan = plan_mission(Mission(52.0722, -0.6161, 0.0, items), Pose(0.0, 0.0, 0.0), 23.0,
+                        config=config, start_altitude=3000.0)
+    descent, loiter = plan.legs[1], plan.legs[2]
+    assert descent.radius == pytest.approx(min_turn_radius(floor(3000.0), 0.0, config.bank_limit))
+    arc = plan.path.segments[-2]                       # the loiter circle, before the hold
+    assert loiter.kind == "loiter" and arc.radius == 200.0
+    assert arc.sweep == pytest.approx(60.0 * floor(1000.0) / 200.0, rel=1e-12)
 
 
 def test_replan_keeps_the_jump_counts_and_the_current_item():

@@ -130,16 +130,17 @@ def test_same_seed_gives_byte_identical_actuator_streams(short_runs):
 
 def test_speedup_paces_the_lockstep_and_changes_no_byte(short_runs, tmp_path):
     """``--speedup 4`` without ``--realtime`` (PX4's lockstep speed factor): the 8 s flight of
-    seed 5 runs at most 4x real time (the summary's factor, start-up included, <= 4.08; measured
-    2.8x, the same flight unpaced 7.4x) and not paced at 1x (>= 1.0: 8 s of frames take under
-    8 s of wall time with the start-up), and its actuator stream is the unpaced run's byte for
-    byte."""
+    seed 5, start-up left out (the summary's wall minus start-up seconds), takes at least
+    sim / 4 of wall time (0.98 of it: paced, on any machine) and less than 0.9 x sim (not paced
+    at 1x), and its actuator stream is the unpaced run's byte for byte."""
     paced = fly(tmp_path, "paced", "--seed", "5", "--max-sim-s", "8", "--speedup", "4")
     s = paced.summary
     assert s is not None, paced.stderr[-3000:]
-    print(f"\npaced: {s['realtime_factor']:.2f}x, unpaced "
-          f"{short_runs[0].summary['realtime_factor']:.1f}x")
-    assert 1.0 <= s["realtime_factor"] <= 4.08
+    flight = s["wall_seconds"] - s["startup_seconds"]
+    u = short_runs[0].summary
+    print(f"\npaced: {s['sim_seconds'] / flight:.2f}x flying, unpaced "
+          f"{u['sim_seconds'] / (u['wall_seconds'] - u['startup_seconds']):.1f}x")
+    assert 0.98 * s["sim_seconds"] / 4 <= flight < 0.9 * s["sim_seconds"]
     fa, fp = actuator_frames(short_runs[0].log), actuator_frames(paced.log)
     n = min(len(fa), len(fp))
     assert n >= 8 * 120 and fa[:n] == fp[:n]

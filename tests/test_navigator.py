@@ -90,3 +90,25 @@ def test_a_gcs_speed_change_sets_the_airspeed_the_climb_limits_are_taken_at():
     out = nav.update(0.02, state, (0.0, 0.0))
     assert out.airspeed == 28.0 and seen == [28.0]
     assert real_limits(28.0) != real_limits(23.0)      # the envelope differs there
+
+
+def test_the_airspeed_envelope_follows_its_parameters_and_the_altitude():
+    """AIRSPEED_MIN set in flight reaches both the planner and guidance (a replan, as for the
+    other planning parameters): the 23 m/s cruise is flown at the new 25 m/s floor and the turns
+    are planned at it; a GCS speed change is judged against the floor where the aircraft is
+    (SpeedConfig.floor: 21.2 m/s at this flight's 200 m AMSL, where 21.5 is flyable although below the
+    22 m/s that AIRSPEED_MIN means at 1000 m)."""
+    from companion.flight.dubins import min_turn_radius
+    nav, state = _flying_navigator((0.0, 0.0))
+    assert nav.change_speed(0, 21.5) == mavlink2.MAV_RESULT_ACCEPTED
+    assert nav.change_speed(0, 20.5) == mavlink2.MAV_RESULT_DENIED
+    nav.speed_override = None
+    assert nav.params.set("AIRSPEED_MIN", 25.0) is None
+    out = nav.update(0.02, state, (0.0, 0.0))
+    assert out.airspeed == pytest.approx(nav.guidance.config.speed.floor(nav.guidance.altitude_ref.altitude))
+    assert 24.0 < out.airspeed < 25.0              # 25 m/s at 1000 m is 24.1 at 200 m
+    first = nav.guidance.plan.legs[0]
+    bank = nav._configs()[0].bank_limit
+    assert first.radius == pytest.approx(
+        min_turn_radius(nav.guidance.config.speed.floor(first.altitude), 0.0, bank), rel=1e-9)
+    assert nav.change_speed(0, 23.0) == mavlink2.MAV_RESULT_DENIED

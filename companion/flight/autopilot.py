@@ -587,6 +587,10 @@ class Autopilot:
         #: saturates
         self._e_h_max = _SETPOINT_CLAMP * cfg.lon_box[4]
         self._s_max = _SETPOINT_CLAMP * cfg.lon_s_box
+        #: and the airspeed setpoint's (r_u m/s): the box covers the airspeed envelope at
+        #: 1000 m (tests/test_autopilot.py); a slower setpoint (the floor low down, at a high
+        #: alpha) asks for the box edge's airspeed, about 21 m/s, not the online twin's
+        self._r_u_lo, self._r_u_hi = (_SETPOINT_CLAMP * b for b in cfg.lon_ru_box)
         self.counters = {"steps": 0, "fallbacks": 0, "infeasible": 0, "clipped": 0, "slack": 0}
         #: the config the MPC_* multipliers scale (``cfg`` is it scaled, when built for stored
         #: weights: :meth:`load`)
@@ -748,7 +752,7 @@ class Autopilot:
         ua, wa = t_u + u_a, t_w + w_a
         cos_alpha = ua / math.hypot(ua, wa) if ua > 1.0 else self._cos_alpha_trim
         v_ref = _finite(ref.airspeed, t_airspeed)
-        r_u = v_ref * cos_alpha - t_u
+        r_u = min(max(v_ref * cos_alpha - t_u, self._r_u_lo), self._r_u_hi)
         airspeed = math.hypot(ua, t_v + v_a, wa)
         # the altitude error clamped before the energy term, so that beyond the band the
         # airspeed wins however far the air mass has carried the aircraft

@@ -52,7 +52,7 @@ class SpeedConfig:
     The floor is ``min_airspeed`` at ``floor_altitude`` (m AMSL) and keeps its dynamic pressure
     elsewhere: ``min_airspeed sqrt(rho(floor_altitude) / rho(h))`` at altitude h (ISA), an
     equivalent-airspeed floor as ArduPilot's airspeed parameters are, since what runs out is the
-    elevator's moment, which goes with the dynamic pressure (21.2 m/s at 150 m, 23.1 at 2000 m,
+    elevator's moment, which goes with the dynamic pressure (21.1 m/s at 150 m, 23.1 at 2000 m,
     24.3 at 3000 m). The default, 22 m/s at 1000 m, is the slowest airspeed of the shipped
     model's climb-performance record (``sim_bridge.trim``): below about 21 m/s the Aerosonde's
     elevator cannot hold steady level flight there (at 20 m/s the trim needs more than full up
@@ -157,16 +157,23 @@ def flight_sequence(mission: Mission, start_index: int = 0, cruise: SpeedSetting
     return out
 
 
+def planned_speed(speed: SpeedSetting, config: PlannerConfig, altitude: float) -> float:
+    """The speed (m/s) a leg commanded ``speed`` is planned at, at ``altitude`` (m AMSL): the
+    one guidance will fly, an airspeed within ``config.speed``'s envelope there; a groundspeed
+    of at least the envelope's floor (where the floor binds, downwind, the aircraft flies faster
+    over ground than commanded)."""
+    envelope = config.speed
+    if speed.kind == AIRSPEED:
+        return envelope.clip(speed.speed, altitude)
+    return max(speed.speed, envelope.floor(altitude))
+
+
 def leg_radius(speed: SpeedSetting, wind_speed: float, config: PlannerConfig,
                altitude: float) -> float:
-    """Minimum turn radius (m) of a leg flown at ``speed`` in wind of ``wind_speed`` m/s at
-    ``altitude`` (m AMSL), at the speed guidance will fly: an airspeed within ``config.speed``'s
-    envelope there; a groundspeed of at least the envelope's floor (where the floor binds,
-    downwind, the aircraft flies faster over ground than commanded)."""
-    envelope = config.speed
-    v = envelope.clip(speed.speed, altitude) if speed.kind == AIRSPEED else \
-        max(speed.speed, envelope.floor(altitude))
-    return min_turn_radius(v, wind_speed, config.bank_limit, config.g)
+    """Minimum turn radius (m) of a leg flown at ``speed`` (:func:`planned_speed` at
+    ``altitude``, m AMSL) in wind of ``wind_speed`` m/s."""
+    return min_turn_radius(planned_speed(speed, config, altitude), wind_speed,
+                           config.bank_limit, config.g)
 
 
 def _direction(a: tuple[float, float], b: tuple[float, float]) -> float | None:
@@ -237,7 +244,8 @@ _LOITERS = (NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_LOITER_UNLIM)
 
 def _run_headings(mission: Mission, seq, targets, altitudes, k0: int, pose: Pose,
                   wind_speed: float, config: PlannerConfig) -> dict[int, float]:
-    """Headings for the run of waypoint/RTL steps from step ``k0`` up to the next loiter."""
+    """Headings for the run of waypoint/RTL steps from step ``k0`` up to the next loiter
+    (``altitudes``: each step's planning altitude, m AMSL)."""
     k1 = k0
     while k1 < len(seq) and mission.items[seq[k1][0]].command not in _LOITERS:
         k1 += 1
@@ -321,23 +329,28 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
                         jumps_left=jumps_left, counters=jumps)
     targets = [_target(mission, frame, mission.items[i]) for i, _ in seq]
     altitudes = _step_altitudes(mission, seq, start_altitude)
+    # each step's turns are planned at the higher of its start and target altitudes: the floor
+    # rises with altitude, and guidance's altitude reference reaches the target only late
+    starts = [start_altitude if start_altitude is not None else a for a in altitudes[:1]]
+    planning = [max(a, b) for a, b in zip(starts + altitudes[:-1], altitudes)]
     path, legs, pose = Path(), [], start
     headings: dict[int, float] = {}
     altitude = start_altitude
     for k, (i, speed) in enumerate(seq):
         item = mission.items[i]
         altitude = altitudes[k]
-        r_turn = leg_radius(speed, wind_speed, config, altitude)
+        r_turn = leg_radius(speed, wind_speed, config, planning[k])
         s0 = path.length
         if item.command in _LOITERS:
             given = abs(item.param3) if math.isfinite(item.param3) and item.param3 != 0 \
                 else config.loiter_radius
             radius = max(given, r_turn)
-            segs, pose = _loiter_segments(pose, item, targets[k], radius, r_turn, speed.speed)
+            segs, pose = _loiter_segments(pose, item, targets[k], radius, r_turn,
+                                          planned_speed(speed, config, planning[k]))
             kind = "loiter"
         else:
             if k not in headings:
-                headings.update(_run_headings(mission, seq, targets, altitudes, k, pose,
+                headings.update(_run_headings(mission, seq, targets, planning, k, pose,
                                               wind_speed, config))
             end = Pose(targets[k][0], targets[k][1], headings[k])
             segs = list(dubins_shortest(pose, end, r_turn).segments)
