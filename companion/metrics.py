@@ -18,7 +18,8 @@ Computed from the log only (so ``mpflight report`` can reuse them on any log):
   None for a log from before it existed). Without turbulence the two agree. In turbulence the
   estimator also follows the turbulence slower than itself, which counts as error against the
   mean wind, and the faster part counts against the total (``docs/companion.md``, "The wind
-  error").
+  error"); ``wind_rms_error_slow_mps`` is against the total wind low-passed (first order,
+  ``SLOW_WIND_TAU_S`` = 20 s): the part of the wind an estimator can follow.
 - MPC: counts of ``/mpc/output`` records of the MPC axes (one per axis per step), fallbacks
   (source "online"/"fallback": the piqp twin decided) and infeasible steps.
 - constraint violations: truth samples beyond each limit: angle of attack outside the linear
@@ -54,6 +55,8 @@ SUMMARY_KEYS = ("completed", "waypoints_total", "waypoints_reached", "sim_second
                 "constraint_violations", "log")
 #: the truth wind topics: total (turbulence included) and mean (steady + gusts)
 TRUTH_WIND, TRUTH_WIND_MEAN = "/truth/wind", "/truth/wind_mean"
+#: time constant (s) of the low-pass of the total wind ``wind_rms_error_slow_mps`` is against
+SLOW_WIND_TAU_S = 20.0
 
 
 def _rms(x: list[float]) -> float | None:
@@ -76,7 +79,7 @@ def empty_summary(total: int, log: str | None) -> dict[str, Any]:
             "sim_seconds": 0.0, "wall_seconds": 0.0, "realtime_factor": 0.0,
             "cross_track_rms_m": None, "cross_track_max_m": None, "altitude_rms_m": None,
             "airspeed_rms_mps": None, "wind_rms_error_mps": None,
-            "wind_rms_error_mean_mps": None, "mpc_steps": 0,
+            "wind_rms_error_mean_mps": None, "wind_rms_error_slow_mps": None, "mpc_steps": 0,
             "mpc_fallbacks": 0, "mpc_infeasible": 0, "mpc_clipped": 0,
             "constraint_violations": {"alpha": 0, "sideslip": 0, "bank": 0, "pitch": 0,
                                       "actuators": 0}, "log": log}
@@ -119,6 +122,9 @@ def flight_metrics(path: str | None, waypoints_total: int, wind_skip_s: float = 
         out["wind_max_error_mps"] = max(errs) if errs else None
     out["wind_rms_error_mean_mps"] = _rms(wind_errors(reader, setpoints, wind_skip_s,
                                                       truth_topic=TRUTH_WIND_MEAN))
+    out["wind_rms_error_slow_mps"] = _rms(wind_errors(
+        reader, setpoints, wind_skip_s, truth=low_passed(_read(reader, TRUTH_WIND),
+                                                         SLOW_WIND_TAU_S)))
     out.update(_mpc_counts(reader))
     out["constraint_violations"] = _violations(reader, truth)
     return out
@@ -169,13 +175,13 @@ def _tracking(setpoints: list, missions: list, truth: list) -> dict[str, Any]:
 
 
 def wind_errors(reader, setpoints: list, skip_s: float = 20.0,
-                truth_topic: str = TRUTH_WIND) -> list[float]:
+                truth_topic: str = TRUTH_WIND, truth: list | None = None) -> list[float]:
     """Horizontal |estimate - latest truth| (m/s) of every ``/estimator/wind`` sample later than
     ``skip_s`` after the first setpoint, the truth from ``truth_topic`` (default the total
-    wind; [] when the log lacks it); estimates before the first truth or without a value
-    (None: the estimator waiting) are left out."""
+    wind; [] when the log lacks it) or the samples ``truth`` given; estimates before the first
+    truth or without a value (None: the estimator waiting) are left out."""
     est = _read(reader, "/estimator/wind")
-    truth = _read(reader, truth_topic)
+    truth = _read(reader, truth_topic) if truth is None else truth
     if not (est and truth and setpoints):
         return []
     t0 = setpoints[0][0] + int(skip_s * 1e9)
@@ -188,6 +194,24 @@ def wind_errors(reader, setpoints: list, skip_s: float = 20.0,
         tw = truth[i][1]["wind_ned_mps"]
         errs.append(math.hypot(w["wind_ned_mps"][0] - tw[0], w["wind_ned_mps"][1] - tw[1]))
     return errs
+
+
+def low_passed(wind: list, tau_s: float) -> list:
+    """The wind samples ``wind`` ((log time ns, {"wind_ned_mps": [n, e, d]}), in time order)
+    through a first-order low-pass of time constant ``tau_s``, y_k = y_(k-1) + a_k (x_k -
+    y_(k-1)), a_k = dt_k / (tau_s + dt_k), started at the first sample; the same form."""
+    out, y, t_prev = [], None, None
+    for t, w in wind:
+        x = w["wind_ned_mps"]
+        if y is None:
+            y = list(x)
+        else:
+            dt = (t - t_prev) * 1e-9
+            a = dt / (tau_s + dt)
+            y = [yi + a * (xi - yi) for yi, xi in zip(y, x)]
+        t_prev = t
+        out.append((t, {"wind_ned_mps": y}))
+    return out
 
 
 def _mpc_counts(reader) -> dict[str, int]:
@@ -268,8 +292,8 @@ def summary_table(s: dict[str, Any]) -> str:
             return " ".join(f"{k}={x}" for k, x in v.items())
         return str(v)
     rows = [(k, s.get(k)) for k in SUMMARY_KEYS]
-    extra = ("cross_track_straight_rms_m", "altitude_max_m", "mpc_clipped", "startup_seconds",
-             "controllers", "end_reason")
+    extra = ("cross_track_straight_rms_m", "altitude_max_m", "wind_rms_error_slow_mps",
+             "mpc_clipped", "startup_seconds", "controllers", "end_reason")
     rows += [(k, s[k]) for k in extra if k in s]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)

@@ -32,6 +32,8 @@ OPEN_LOOP_NOTE = ("open loop: the aircraft's response (sensors, truth) is the lo
 COMPARISON_ROWS = (
     ("wind estimate horizontal RMS error vs truth (m/s)", "wind_rms_error_mps"),
     ("wind estimate horizontal RMS error vs mean wind (m/s)", "wind_rms_error_mean_mps"),
+    ("wind estimate horizontal RMS error vs the 20 s low-passed truth (m/s)",
+     "wind_rms_error_slow_mps"),
     ("wind estimate max horizontal error vs truth (m/s)", "wind_max_error_mps"),
     ("cross-track RMS, truth vs setpoint path (m)", "cross_track_rms_m"),
     ("cross-track max (m)", "cross_track_max_m"),

@@ -151,6 +151,28 @@ def test_wind_error_is_against_the_total_wind_and_the_mean_wind_is_its_own_key()
     assert with_max == {**s, "wind_max_error_mps": with_max["wind_max_error_mps"]}
 
 
+def test_the_slow_wind_error_is_against_the_low_passed_total_wind():
+    """``wind_rms_error_slow_mps``: against the total wind through a first-order low-pass of
+    20 s (scipy's lfilter on the truth's even samples as the reference, rel 1e-9): the estimate
+    follows the mean wind, and the synthetic turbulence (a random walk about it) is partly
+    slower than 20 s, so the figure lies between the mean-wind and the total-wind errors."""
+    from scipy.signal import lfilter
+    topics, t_est, est, mean, total = _wind_log(seed=8)
+    est = est.copy()
+    est[800] = np.nan
+    t_truth = np.array([t for t, _ in topics["/truth/wind"]])
+    dt = float(np.diff(t_truth)[0]) * 1e-9
+    assert np.all(np.diff(t_truth) == np.diff(t_truth)[0])
+    a = dt / (metrics.SLOW_WIND_TAU_S + dt)
+    low = lfilter([a], [1.0, a - 1.0], total - total[0], axis=0) + total[0]
+    s = metrics.flight_metrics("synthetic.mcap", 0, reader=_Reader(topics))
+    want = _rms_against(t_est, est, t_truth, low, 500_000_000 + 20_000_000_000)
+    assert s["wind_rms_error_slow_mps"] == pytest.approx(want, rel=1e-9)
+    assert s["wind_rms_error_mean_mps"] < s["wind_rms_error_slow_mps"] < s["wind_rms_error_mps"]
+    assert "wind_rms_error_slow_mps" in metrics.summary_table(s)
+    assert metrics.empty_summary(7, None)["wind_rms_error_slow_mps"] is None
+
+
 def test_a_log_without_the_mean_wind_has_no_mean_wind_error():
     topics, t_est, est, _, total = _wind_log(seed=6)
     del topics["/truth/wind_mean"]

@@ -139,8 +139,9 @@ def test_wind_errors_against_the_mean_and_the_total_wind_in_turbulence(windy):
     JSBSim's Dryden turbulence at 1000 m has a scale length of 1750 ft, about 23 s at 23 m/s:
     much of its energy is slower than the estimator, which follows it (seed 2's turbulence
     averages 2.6 m/s east over the flight), so against the mean wind that is error. Bounds: the
-    low-passed figure < 1.2 m/s (40 % over the worst seed), well below both others (< 0.5 of
-    each); the mean-wind figure < 3.0 m/s on seed 7 (2.37: a regression bound only)."""
+    low-passed figure (the summary's ``wind_rms_error_slow_mps``) < 1.2 m/s (40 % over the
+    worst seed), well below both others (< 0.5 of each); the mean-wind figure < 3.0 m/s on
+    seed 7 (2.37: a regression bound only)."""
     from scipy.signal import lfilter
 
     from companion.logread import open_log
@@ -161,6 +162,8 @@ def test_wind_errors_against_the_mean_and_the_total_wind_in_turbulence(windy):
     a = dt / (20.0 + dt)
     low = lfilter([a], [1.0, a - 1.0], total - total[0], axis=0) + total[0]
     e_low = _horizontal_rms(t_est, est, t_total, low)
+    # the summary's key is this figure (its low-pass takes each sample's own dt)
+    assert s["wind_rms_error_slow_mps"] == pytest.approx(e_low, rel=1e-6)
     print(f"\nwindy wind RMS error: against the mean wind {e_mean:.2f}, the total {e_total:.2f}, "
           f"the total low-passed at 20 s {e_low:.2f} m/s")
     assert e_low < 1.2 and e_low < 0.5 * e_mean and e_low < 0.5 * e_total
