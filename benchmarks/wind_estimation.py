@@ -13,7 +13,7 @@ import argparse
 import numpy as np
 
 from companion.flight.wind import WindEstimator
-from contract.linear_model import LinearModel
+from contract.linear_model import SHIPPED_MODEL, LinearModel
 from tests.wind_flight import feed, fly, scenario_for
 
 CASES = ((6.0, 270.0), (6.0, 45.0), (10.0, 0.0), (10.0, 135.0))
@@ -28,7 +28,6 @@ OPTIONS = {
     "thesis mhe": {"model": "thesis"},
     "thesis kf": {"model": "thesis", "estimator": "kf"},
 }
-MODEL_FILE = "contract/data/aerosonde_23ms_1000m.json"
 
 
 def main() -> int:
@@ -45,7 +44,7 @@ def main() -> int:
             flight = fly(scenario_for(speed, frm, seed=seed), args.duration)
             row = f"{speed:4.0f}@{frm:<5.0f} ({seed})  "
             for name, opts in OPTIONS.items():
-                lm = LinearModel.load(MODEL_FILE) if opts.get("model") == "thesis" else None
+                lm = LinearModel.load(SHIPPED_MODEL) if opts.get("model") == "thesis" else None
                 track = feed(flight, WindEstimator(linear_model=lm, **opts))
                 r = track.horizontal_rms(20.0)
                 rms[name].append(r)

@@ -192,6 +192,7 @@ class Navigator:
         if speed_type == 1 and not 0 < speed_mps <= hi:
             return DENIED
         self.speed_override = SpeedSetting(AIRSPEED if speed_type == 0 else GROUNDSPEED, speed_mps)
+        self._request_replan()      # the turns are planned at the speed flown
         return ACCEPTED
 
     def set_home(self, home: Home | None) -> int:
@@ -241,7 +242,8 @@ class Navigator:
         bank = self.params.si("BANK_LIMIT_DEG")
         speed = self._speed_config()
         planner = PlannerConfig(bank_limit=max(bank - PLANNER_BANK_MARGIN, math.radians(5.0)),
-                                loiter_radius=self.params.get("LOITER_RADIUS"), speed=speed)
+                                loiter_radius=self.params.get("LOITER_RADIUS"), speed=speed,
+                                speed_override=self.speed_override)
         guidance = GuidanceConfig(lateral=LateralConfig(bank_limit=bank),
                                   longitudinal=LongitudinalConfig(envelope=self.climb_envelope),
                                   speed=speed)
@@ -279,7 +281,8 @@ class Navigator:
         g = self.guidance
         pose = Pose(nav.north, nav.east, nav.course)
         planner, g.config = self._configs()
-        g.replace_plan(replan(g.plan, self.mission, pose, g.lateral.s or 0.0, wind, planner))
+        g.replace_plan(replan(g.plan, self.mission, pose, g.lateral.s or 0.0, wind, planner,
+                              altitude_now=g.altitude_ref.altitude))
         self._wind = tuple(wind)
         self.replans += 1
 
@@ -333,9 +336,19 @@ class Navigator:
     def _on_param(self, name: str) -> None:
         if name in ("BANK_LIMIT_DEG", "LOITER_RADIUS", "AIRSPEED_CRUISE", "AIRSPEED_MIN",
                     "AIRSPEED_MAX") and self.guidance:
-            if self._request is None and self._kind == "mission":
-                self._jumps_at_start = self.jump_counters()   # the loop counts go on
-            self._request = self._request or self._replan_request()
+            # guidance flies the new limits at once, whether or not a replan follows (none
+            # does in AUTO after the mission's end)
+            self.guidance.config = self._configs()[1]
+            self._request_replan()
+
+    def _request_replan(self) -> None:
+        """Plan again at the next update (the mission from the current item, DO_JUMP counts
+        going on, or the RTL or loiter being flown), when flying one."""
+        if not self.guidance:
+            return
+        if self._request is None and self._kind == "mission":
+            self._jumps_at_start = self.jump_counters()   # the loop counts go on
+        self._request = self._request or self._replan_request()
 
     def _replan_request(self) -> tuple[str, int] | None:
         if self.vehicle.mode == Mode.AUTO and not self.completed:

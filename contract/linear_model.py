@@ -17,6 +17,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,27 +71,31 @@ class LinearModel:
         if not (self.dt > 0):
             raise LinearModelError(f"dt must be positive, got {self.dt}")
 
-    def climb_performance(self) -> dict[str, list[float]] | None:
+    def climb_performance(self) -> dict[str, Any] | None:
         """``meta["climb_performance"]`` (written by ``mpflight linearize``): steady, straight,
         wings-level climb rates (m/s, up positive) at constant true airspeed in calm air at the
-        record's ``altitude`` (m), at throttle 0 (``idle_climb_rate``, negative: the idle
-        glide's sink) and 1 (``full_throttle_climb_rate``), over ``airspeed`` (m/s, increasing).
-        None when the file has no such record (older files)."""
+        record's ``altitude`` (m AMSL, a float), at throttle 0 (``idle_climb_rate``, negative:
+        the idle glide's sink) and 1 (``full_throttle_climb_rate``), over ``airspeed`` (m/s,
+        increasing). None when the file has no such record (older files)."""
         rec = self.meta.get("climb_performance")
         if rec is None:
             return None
         keys = ("airspeed", "idle_climb_rate", "full_throttle_climb_rate")
         try:
             out = {k: [float(x) for x in rec[k]] for k in keys}
+            altitude = float(rec["altitude"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise LinearModelError(f"meta.climb_performance: needs numeric lists {keys}: "
-                                   f"{exc!r}") from exc
+            raise LinearModelError(f"meta.climb_performance: needs numeric lists {keys} and a "
+                                   f"numeric altitude: {exc!r}") from exc
+        if not math.isfinite(altitude):
+            raise LinearModelError(f"meta.climb_performance: altitude {altitude} is not finite")
         v = out["airspeed"]
         if not v or any(len(out[k]) != len(v) for k in keys) or \
                 any(b <= a for a, b in zip(v, v[1:])) or \
                 not all(map(math.isfinite, sum(out.values(), []))):
             raise LinearModelError("meta.climb_performance: airspeed must increase and the "
                                    "three lists be finite and of one non-zero length")
+        out["altitude"] = altitude
         return out
 
     def to_dict(self) -> dict:

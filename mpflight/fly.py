@@ -51,9 +51,10 @@ def add_common(parser: argparse.ArgumentParser) -> None:
                              "scenario's; 1)")
     parser.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
     parser.add_argument("--speedup", type=float, default=None, metavar="X",
-                        help="with --realtime: the pace, X times real time (default 1); in "
-                             "lockstep: at most X times real time (default: as fast as it goes), "
-                             "as PX4's PX4_SIM_SPEED_FACTOR")
+                        help="with --realtime: the pace, X times real time; in lockstep: at most "
+                             "X times real time, as PX4's PX4_SIM_SPEED_FACTOR (default: the "
+                             "--scenario file's lockstep.speedup / lockstep.pace, built in 1 / "
+                             "0 = as fast as it goes)")
     parser.add_argument("--estimator", choices=("mhe", "kf"), default="mhe", help="wind estimator")
     parser.add_argument("--controller", choices=("mpc", "pid"), default="mpc",
                         help="autopilot: explicit MPC (default) or the PID baseline")

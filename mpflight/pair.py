@@ -41,12 +41,12 @@ def start_state(mission: Mission, airspeed: float) -> "Start":
 
     first = next((it for it in mission.items if it.command in POSITION_COMMANDS), None)
     if first is None:
-        alt = mission.home_alt + 100.0
-        return Start(mission.home_lat, mission.home_lon, alt, SpeedConfig().clip(airspeed, alt),
-                     0.0)
-    n, e = LocalFrame(mission.home_lat, mission.home_lon, mission.home_alt).to_ne(first.x, first.y)
-    heading = math.degrees(math.atan2(e, n)) % 360.0 if math.hypot(n, e) > 1.0 else 0.0
-    alt = mission.altitude_amsl(first)
+        alt, heading = mission.home_alt + 100.0, 0.0
+    else:
+        n, e = LocalFrame(mission.home_lat, mission.home_lon,
+                          mission.home_alt).to_ne(first.x, first.y)
+        heading = math.degrees(math.atan2(e, n)) % 360.0 if math.hypot(n, e) > 1.0 else 0.0
+        alt = mission.altitude_amsl(first)
     return Start(mission.home_lat, mission.home_lon, alt, SpeedConfig().clip(airspeed, alt),
                  heading)
 
@@ -70,7 +70,7 @@ def flight_scenario(start: "Start", *, base: Path | None = None, seed: int | Non
     speed, from_deg = wind if wind is not None else (None, None)
     scenario = load_scenario(base).with_overrides(
         start=start, seed=seed, wind_speed_mps=speed, wind_from_deg=from_deg, turbulence=turbulence,
-        lockstep=not realtime, speedup=speedup, pace=speedup)
+        lockstep=not realtime, speedup=speedup)
     return scenario.to_toml(), scenario
 
 

@@ -63,7 +63,6 @@ def _scenario_from(args: argparse.Namespace):
     speed, from_deg = parse_speed_from(args.wind) if args.wind is not None else (None, None)
     return sc.with_overrides(seed=args.seed, wind_speed_mps=speed, wind_from_deg=from_deg,
                              lockstep=False if args.realtime else None, speedup=args.speedup,
-                             pace=args.speedup,
                              lockstep_timeout_s=args.lockstep_timeout,
                              lockstep_spin_s=args.lockstep_spin)
 

@@ -254,10 +254,13 @@ class Scenario:
     def with_overrides(self, *, seed: int | None = None, wind_speed_mps: float | None = None,
                        wind_from_deg: float | None = None, turbulence: str | None = None,
                        start: Start | None = None, lockstep: bool | None = None,
-                       speedup: float | None = None, pace: float | None = None,
+                       speedup: float | None = None,
                        lockstep_timeout_s: float | None = None,
                        lockstep_spin_s: float | None = None) -> Scenario:
-        """A copy with command-line overrides applied (validated like file values)."""
+        """A copy with command-line overrides applied (validated like file values).
+        ``speedup`` is the command line's ``--speedup``: the realtime pace
+        (``lockstep.speedup``) when the copy runs realtime, else the lockstep's ceiling
+        (``lockstep.pace``)."""
         sc = self
         if start is not None:
             for f in dataclasses.fields(Start):
@@ -283,11 +286,10 @@ class Scenario:
         if lockstep is not None:
             ls = dataclasses.replace(ls, enabled=lockstep)
         if speedup is not None:
-            _check_value(Lockstep, "speedup", speedup, "lockstep.speedup", "command line")
-            ls = dataclasses.replace(ls, speedup=speedup)
-        if pace is not None:
-            _check_value(Lockstep, "pace", pace, "lockstep.pace", "command line")
-            ls = dataclasses.replace(ls, pace=pace)
+            key = "pace" if ls.enabled else "speedup"
+            # a speed-up either way: > 0 (a pace of 0 in a file means unpaced)
+            _check_value(Lockstep, "speedup", speedup, f"lockstep.{key}", "command line")
+            ls = dataclasses.replace(ls, **{key: speedup})
         if lockstep_timeout_s is not None:
             _check_value(Lockstep, "timeout_s", lockstep_timeout_s, "lockstep.timeout_s",
                          "command line")

@@ -64,11 +64,17 @@ def test_unreadable_and_invalid_toml_name_the_file(tmp_path):
 
 
 def test_overrides_are_validated_like_file_values():
-    sc = Scenario().with_overrides(seed=9, wind_speed_mps=6.0, wind_from_deg=-90.0, speedup=0.5)
+    sc = Scenario().with_overrides(seed=9, wind_speed_mps=6.0, wind_from_deg=-90.0, speedup=0.5,
+                                   lockstep=False)
     assert (sc.seed, sc.wind.speed_mps, sc.wind.from_deg, sc.lockstep.speedup) == (9, 6.0, 270.0, 0.5)
     with pytest.raises(ScenarioError, match="command line: wind.speed_mps"):
         Scenario().with_overrides(wind_speed_mps=90.0)
     with pytest.raises(ScenarioError, match="command line: lockstep.speedup"):
+        Scenario().with_overrides(speedup=0.0, lockstep=False)
+    # in lockstep --speedup is the pace's ceiling; the realtime (lost-link) pace stays the file's
+    paced = Scenario().with_overrides(speedup=4.0).lockstep
+    assert (paced.pace, paced.speedup) == (4.0, 1.0)
+    with pytest.raises(ScenarioError, match="command line: lockstep.pace"):
         Scenario().with_overrides(speedup=0.0)
     sc = Scenario().with_overrides(turbulence="light", start=Start(10.0, 20.0, 300.0, 25.0, 90.0))
     assert sc.wind.turbulence.severity == "light" and sc.start.alt_m == 300.0

@@ -69,7 +69,8 @@ def test_a_bad_or_missing_record(shipped):
     for bad in ({**rec, "airspeed": rec["airspeed"][::-1]},
                 {**rec, "idle_climb_rate": rec["idle_climb_rate"][:-1]},
                 {k: v for k, v in rec.items() if k != "full_throttle_climb_rate"},
-                {**rec, "idle_climb_rate": [math.nan] * len(rec["airspeed"])}):
+                {**rec, "idle_climb_rate": [math.nan] * len(rec["airspeed"])},
+                {k: v for k, v in rec.items() if k != "altitude"}, {**rec, "altitude": math.inf}):
         bare.meta = {"climb_performance": bad}
         with pytest.raises(LinearModelError, match="meta.climb_performance"):
             bare.climb_performance()
@@ -176,7 +177,7 @@ def test_the_airspeed_floor_is_the_slowest_airspeed_the_aircraft_holds(shipped):
     from sim_bridge.trim import trim
     floor = SpeedConfig().min_airspeed
     assert floor == shipped.climb_performance()["airspeed"][0] == 22.0
-    assert SpeedConfig().floor_altitude == shipped.meta["climb_performance"]["altitude"] == 1000.0
+    assert SpeedConfig().floor_altitude == shipped.climb_performance()["altitude"] == 1000.0
     assert next(p for p in default_params() if p.name == "AIRSPEED_MIN").default == floor
     fdm = AerosondeFDM()
     for altitude in (1000.0, 1305.0):

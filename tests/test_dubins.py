@@ -298,7 +298,8 @@ def test_legs_are_planned_at_the_speed_guidance_flies():
 
 def test_descents_and_timed_loiters_are_planned_at_the_speed_flown():
     """A leg descending from 3000 to 1000 m AMSL is planned at the floor of its start (24.3
-    m/s: guidance's altitude reference, and so its floor, comes down only along the leg); a
+    m/s: guidance's altitude reference, and so its floor, comes down only along the leg), and a
+    replan on the way down at the floor where the aircraft is; a
     NAV_LOITER_TIME after a DO_CHANGE_SPEED below the floor sweeps time x the floor's speed /
     radius (the speed flown), not the commanded one."""
     from companion.mission import DO_CHANGE_SPEED, NAV_LOITER_TIME, Mission, MissionItem
@@ -316,6 +317,12 @@ def test_descents_and_timed_loiters_are_planned_at_the_speed_flown():
     arc = plan.path.segments[-2]                       # the loiter circle, before the hold
     assert loiter.kind == "loiter" and arc.radius == 200.0
     assert arc.sweep == pytest.approx(60.0 * floor(1000.0) / 200.0, rel=1e-12)
+    # a replan half way down starts the leg from where the aircraft is (2000 m), not its target
+    s_mid = 0.5 * (descent.s_start + descent.s_end)
+    again = replan(plan, Mission(52.0722, -0.6161, 0.0, items), plan.path.pose(s_mid), s_mid,
+                   (0.0, 0.0), config, altitude_now=2000.0)
+    assert again.legs[0].radius == pytest.approx(min_turn_radius(floor(2000.0), 0.0,
+                                                                 config.bank_limit))
 
 
 def test_replan_keeps_the_jump_counts_and_the_current_item():

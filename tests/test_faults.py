@@ -17,7 +17,7 @@ from companion.link.endpoint import UdpEndpoint
 from companion.link.wire import make_mav, pack
 from mpflight.faults import FaultConfig, FaultProxy, flip_bits, make_channels, summary
 from mpflight.gcs_client import RECEIVE_BUFFER_BYTES
-from tests.test_gcs_client import DATAGRAM_COST_BYTES, _kernel_cap
+from tests.test_gcs_client import DATAGRAM_COST_BYTES, _kernel_cap, assert_receive_buffer
 
 SEED = 20261212
 N = 3000
@@ -302,13 +302,8 @@ def test_a_burst_beyond_a_default_buffer_passes_a_clean_proxy_both_ways():
     proxy = FaultProxy(("127.0.0.1", 0), server.getsockname(), FaultConfig(), SEED)
     data = _numbered(n)
     try:
-        want = min(RECEIVE_BUFFER_BYTES, _kernel_cap())
         for sock in (proxy.front, proxy.back):
-            got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-            if sys.platform.startswith("linux"):
-                assert got == 2 * want      # Linux reports twice the size set
-            else:
-                assert got >= want
+            assert_receive_buffer(sock)
         for d in data:
             client.sendto(d, proxy.address)
         proxy.step(0.0)

@@ -22,17 +22,22 @@ def _kernel_cap() -> int:
     return int(path.read_text()) if path.exists() else RECEIVE_BUFFER_BYTES
 
 
+def assert_receive_buffer(sock: socket.socket) -> None:
+    """``sock`` has the receive buffer the GCS client asks for, or the kernel's cap."""
+    got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    want = min(RECEIVE_BUFFER_BYTES, _kernel_cap())
+    if sys.platform.startswith("linux"):
+        # Linux reports twice the size set (its bookkeeping share); a socket left at the
+        # default reports net.core.rmem_default, at most the cap: below twice it
+        assert got == 2 * want
+    else:
+        assert got >= want
+
+
 def test_the_receive_buffer_is_as_large_as_asked_or_the_kernel_allows():
     client = GcsClient()
     try:
-        got = client.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-        want = min(RECEIVE_BUFFER_BYTES, _kernel_cap())
-        if sys.platform.startswith("linux"):
-            # Linux reports twice the size set (its bookkeeping share); a socket left at the
-            # default reports net.core.rmem_default, at most the cap: below twice it
-            assert got == 2 * want
-        else:
-            assert got >= want
+        assert_receive_buffer(client.sock)
     finally:
         client.close()
 

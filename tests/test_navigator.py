@@ -112,3 +112,21 @@ def test_the_airspeed_envelope_follows_its_parameters_and_the_altitude():
     assert first.radius == pytest.approx(
         min_turn_radius(nav.guidance.config.speed.floor(first.altitude), 0.0, bank), rel=1e-9)
     assert nav.change_speed(0, 23.0) == mavlink2.MAV_RESULT_DENIED
+
+
+def test_envelope_changes_after_the_mission_and_gcs_speeds_reach_guidance_and_the_planner():
+    """AIRSPEED_MIN set after the mission's end (AUTO, completed: no replan follows) reaches
+    guidance at once; a GCS DO_CHANGE_SPEED replans, so the turns are planned at the commanded
+    28 m/s as guidance flies it (they were planned at the legs' 23)."""
+    from companion.flight.dubins import min_turn_radius
+    nav, state = _flying_navigator((0.0, 0.0))
+    assert nav.change_speed(0, 28.0) == mavlink2.MAV_RESULT_ACCEPTED
+    out = nav.update(0.02, state, (0.0, 0.0))
+    bank = nav._configs()[0].bank_limit
+    assert out.airspeed == 28.0
+    assert nav.guidance.plan.legs[0].radius == pytest.approx(min_turn_radius(28.0, 0.0, bank))
+    nav.speed_override, nav.completed = None, True
+    assert nav.params.set("AIRSPEED_MIN", 25.0) is None
+    out = nav.update(0.02, state, (0.0, 0.0))
+    assert out.airspeed == pytest.approx(
+        nav.guidance.config.speed.floor(nav.guidance.altitude_ref.altitude)) and out.airspeed > 24.0

@@ -31,10 +31,9 @@ KILL_AFTER = 2
 
 
 def _wait_bridge_line(pair, pattern: re.Pattern, wall_s: float, since: int = 0) -> re.Match:
-    """The bridge's stderr line matching ``pattern`` among its lines from number ``since`` on
-    (an earlier line, e.g. a lockstep timeout under load before the one waited for, does not
-    count), waited for up to ``wall_s`` wall seconds (the bridge paces itself by the wall clock
-    once the companion is gone)."""
+    """Waits (to pace the test only: the bounds use the log) for the bridge's stderr line
+    matching ``pattern`` among its lines from number ``since`` on, up to ``wall_s`` wall seconds
+    (the bridge paces itself by the wall clock once the companion is gone)."""
     deadline = time.monotonic() + wall_s
     while time.monotonic() < deadline:
         for line in pair.bridge.stderr[since:]:

@@ -4,19 +4,17 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from contract.linear_model import LinearModel
+from contract.linear_model import SHIPPED_MODEL, LinearModel
 from sim_bridge.fdm import AerosondeFDM, aircraft_hash
 from sim_bridge.linearize import DISTURBANCES, INPUTS, STATES, discretise, linear_model, modes
 from sim_bridge.trim import start_trimmed, trim
 from sim_bridge.validation import thesis_steps
 from contract.wind import parse_wind
 
-SHIPPED = Path(__file__).resolve().parents[1] / "contract" / "data" / "aerosonde_23ms_1000m.json"
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +119,7 @@ def test_discretisation_matches_scipy(model):
 def test_shipped_model_is_current(model):
     """The shipped default model was made from the current aircraft files, and regenerating it
     gives the same matrices (so it cannot go stale silently)."""
-    shipped = LinearModel.load(SHIPPED)
+    shipped = LinearModel.load(SHIPPED_MODEL)
     assert shipped.aircraft_hash == aircraft_hash()
     assert shipped.dt == 0.05
     for key in ("A", "B", "G", "Ad", "Bd", "Gd"):

@@ -14,10 +14,9 @@ import pytest
 
 from companion.flight.wind import (WindConfig, WindEstimator, air_velocity_ned, euler_to_dcm,
                                    polygon_bound, true_airspeed)
-from contract.linear_model import LinearModel
+from contract.linear_model import SHIPPED_MODEL, LinearModel
 from tests.wind_flight import feed, fly, scenario_for
 
-MODEL_FILE = "contract/data/aerosonde_23ms_1000m.json"
 
 DURATION_S = 80.0          # two turns (15-30 s right, 45-62 s left) and three straight legs
 TARGET_RMS = 0.3           # m/s, issue 6
@@ -155,7 +154,7 @@ def test_wind_rms_after_20s_mhe_and_kf_side_by_side():
                        for e in est)
             if kind == "mhe":
                 assert not any(e.fallback for e in est)
-        lm = LinearModel.load(MODEL_FILE)
+        lm = LinearModel.load(SHIPPED_MODEL)
         for kind in ("mhe", "kf"):   # the thesis variant, reported (its turns are not linear)
             track = feed(f, WindEstimator(model="thesis", estimator=kind, linear_model=lm))
             assert np.all(np.isfinite(track.est))
@@ -186,7 +185,7 @@ def test_estimate_direction_and_speed_converge():
                                         ("mhe", "thesis")])
 def test_gps_dropout_predicts_and_widens_then_recovers(kind, model):
     drop = (35.0, 40.0)
-    lm = LinearModel.load(MODEL_FILE) if model == "thesis" else None
+    lm = LinearModel.load(SHIPPED_MODEL) if model == "thesis" else None
     track = feed(flight(10.0, 0.0), WindEstimator(estimator=kind, model=model, linear_model=lm),
                  drop=drop)
     assert np.all(np.isfinite(track.est))
@@ -232,7 +231,7 @@ def test_thesis_model_on_the_straight_leg(kind):
     its MHE keeps |wind_w| within the bound (3 m/s) at every step, without fallbacks."""
     f = flight(10.0, 0.0)
     est = WindEstimator(model="thesis", estimator=kind,
-                        linear_model=LinearModel.load(MODEL_FILE))
+                        linear_model=LinearModel.load(SHIPPED_MODEL))
     track = feed(f, est)
     sel = (track.t > 35.0) & (track.t < 45.0)
     err = track.est[sel, :2] - track.truth[sel, :2]

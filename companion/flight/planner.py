@@ -80,6 +80,8 @@ class PlannerConfig:
     loiter_radius: float = 150.0
     g: float = G
     speed: SpeedConfig = SpeedConfig()
+    #: a speed hold that replaces the legs' own (a GCS's DO_CHANGE_SPEED), as guidance flies it
+    speed_override: SpeedSetting | None = None
 
 
 @dataclass(frozen=True)
@@ -162,7 +164,7 @@ def planned_speed(speed: SpeedSetting, config: PlannerConfig, altitude: float) -
     one guidance will fly, an airspeed within ``config.speed``'s envelope there; a groundspeed
     of at least the envelope's floor (where the floor binds, downwind, the aircraft flies faster
     over ground than commanded)."""
-    envelope = config.speed
+    envelope, speed = config.speed, config.speed_override or speed
     if speed.kind == AIRSPEED:
         return envelope.clip(speed.speed, altitude)
     return max(speed.speed, envelope.floor(altitude))
@@ -311,7 +313,8 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
                  start_index: int = 0, start_altitude: float | None = None,
                  sequence: list[tuple[int, SpeedSetting]] | None = None,
                  jumps_left: dict[int, int] | None = None,
-                 sequence_jumps: list[dict[int, int]] | None = None) -> MissionPlan:
+                 sequence_jumps: list[dict[int, int]] | None = None,
+                 altitude_now: float | None = None) -> MissionPlan:
     """Plan ``mission`` from the aircraft's ``start`` pose (local north/east m, course rad).
 
     ``airspeed`` (m/s) is the cruise speed until a DO_CHANGE_SPEED; ``wind`` (north, east) m/s the
@@ -319,7 +322,9 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
     altitude an RTL keeps when no positioned item comes before it (default: home's);
     ``sequence`` (instead of ``start_index``) the flight sequence to fly, as ``Leg.remaining``,
     with ``sequence_jumps`` its DO_JUMP counters per entry; ``jumps_left`` the counters to start
-    with at ``start_index`` (``flight_sequence``).
+    with at ``start_index`` (``flight_sequence``); ``altitude_now`` (AMSL m) the altitude the
+    first step starts from (default ``start_altitude``), which its turns are planned at if higher
+    than its target's.
     """
     frame = LocalFrame(mission.home_lat, mission.home_lon, mission.home_alt)
     wind_speed = math.hypot(*wind)
@@ -331,7 +336,8 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
     altitudes = _step_altitudes(mission, seq, start_altitude)
     # each step's turns are planned at the higher of its start and target altitudes: the floor
     # rises with altitude, and guidance's altitude reference reaches the target only late
-    starts = [start_altitude if start_altitude is not None else a for a in altitudes[:1]]
+    now = altitude_now if altitude_now is not None else start_altitude
+    starts = [now if now is not None else a for a in altitudes[:1]]
     planning = [max(a, b) for a, b in zip(starts + altitudes[:-1], altitudes)]
     path, legs, pose = Path(), [], start
     headings: dict[int, float] = {}
@@ -375,10 +381,12 @@ def plan_mission(mission: Mission, start: Pose, airspeed: float,
 
 
 def replan(plan: MissionPlan, mission: Mission, pose: Pose, s: float, wind: tuple[float, float],
-           config: PlannerConfig = PlannerConfig()) -> MissionPlan:
+           config: PlannerConfig = PlannerConfig(),
+           altitude_now: float | None = None) -> MissionPlan:
     """Plan again from the aircraft's ``pose``, flying what was left of ``plan`` at progress ``s``
     (the current leg's item again, DO_JUMP counts as they stood) in the new ``wind``. A loiter
-    being flown starts again from its entry; from the hold, the hold is planned again."""
+    being flown starts again from its entry; from the hold, the hold is planned again.
+    ``altitude_now`` (m AMSL, default the leg's target): where the first leg starts from."""
     leg = plan.leg_at(s)
     cruise = plan.legs[0].speed.speed
     if leg.kind == "hold":
@@ -389,5 +397,5 @@ def replan(plan: MissionPlan, mission: Mission, pose: Pose, s: float, wind: tupl
                            plan.frame, tuple(wind))
     flown = plan.legs[next(k for k, lg in enumerate(plan.legs) if lg is leg):]
     return plan_mission(mission, pose, cruise, wind, config, start_altitude=leg.altitude,
-                        sequence=list(leg.remaining),
+                        altitude_now=altitude_now, sequence=list(leg.remaining),
                         sequence_jumps=[dict(lg.jumps_left) for lg in flown if lg.kind != "hold"])
